@@ -1,0 +1,36 @@
+//! # cawm-core
+//!
+//! The Multi-FoE environment and (in later layers) the CaWM inference core, `#![no_std]`.
+//!
+//! Everything here is deterministic and allocation-free on the decision path; the caller owns
+//! every buffer. The rules follow `DESIGN.md` ("Multi-FoE, exactly") to the letter, and this crate
+//! is the one place they are written: the trainer and the export tool call into it.
+//!
+//! ```
+//! use cawm_core::env::{Action, Cell, Episode};
+//!
+//! let target = Cell::new(10, 5)?;
+//! let mut episode = Episode::new(target, Cell::new(6, 5)?);
+//! // Four cells to the right passes straight through the target: rewarded, terminated.
+//! let step = episode.step(Action::from_offset(4, 0)?)?;
+//! assert_eq!(step.reward, 1.0);
+//! assert!(step.terminated && !step.truncated);
+//! # Ok::<(), cawm_core::env::EnvError>(())
+//! ```
+//!
+//! Features (additive): `alloc` (owned vectorized environment), `std` (implies `alloc`),
+//! `assets` (host-side loading of scenes and the task manifest with `image` and `toml`).
+#![no_std]
+#![deny(missing_docs)]
+#![deny(unsafe_code)]
+
+#[cfg(feature = "alloc")]
+extern crate alloc;
+#[cfg(feature = "std")]
+extern crate std;
+
+pub mod env;
+pub mod rng;
+
+#[cfg(feature = "assets")]
+pub mod assets;
