@@ -30,6 +30,7 @@ extern crate alloc;
 extern crate std;
 
 pub mod env;
+pub mod model;
 pub mod rng;
 
 #[cfg(feature = "assets")]

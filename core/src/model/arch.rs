@@ -1,0 +1,760 @@
+//! Architecture of the CaWM agent per preset, the LSTM convention, and the tensor names.
+//!
+//! # The network (one decision)
+//!
+//! ```text
+//! o_t  [3, 84, 84] f32 in [0, 1] (CHW, `env::hwc_to_chw_f32`, no other normalization)
+//!  -> encoder f            z_t = f(o_t)                                   [feature_dim]
+//!  -> action embedding e   e(a_{t-1}), the start token START_TOKEN at t=0  [action_embed_dim]
+//!  -> closed-loop LSTM     b_t = h(b_{t-1}, [z_t, e(a_{t-1}), c_task])     [lstm.hidden]
+//!  -> actor / critic       logits = W_a b_t + b_a [81], value = W_v b_t + b_v [1]
+//! ```
+//!
+//! The LSTM input is the concatenation `[z_t, e(a_{t-1}), c_task]` in this order; `c_task` has
+//! `context_dim` entries, 0 for [`Variant::Byol`]. The world model adds, for training only, the
+//! open-loop LSTM (input `e(a_{t+k-1})`, state started from `(h_t, c_t)` of the closed loop, same
+//! hidden size) and the predictor MLP (`hidden -> predictor_hidden -> ReLU -> feature_dim`) that
+//! gives `z^_{t+k}` for k = 1..=horizon; the action embedding table is shared by both loops.
+//!
+//! # Encoders
+//!
+//! - [`EncoderArch::Conv`]: each [`ConvLayer`] is a convolution followed by ReLU; the output is
+//!   flattened in `[channels, height, width]` order, then a linear layer to `feature_dim` and a
+//!   ReLU.
+//! - [`EncoderArch::ResNet18`]: the standard ResNet-18 (BasicBlocks `[2, 2, 2, 2]`, widths
+//!   `[64, 128, 256, 512]`, 7x7/2 stem with padding 3, 3x3/2 max-pool with padding 1, BatchNorm
+//!   after every convolution, 1x1/2 downsample on the first block of layers 2-4), global average
+//!   pooling, no classifier: the 512 pooled features are `z_t`. On 84x84 the spatial sizes are
+//!   84 -> 42 (stem) -> 21 (pool) -> 21 -> 11 -> 6 -> 3.
+//!
+//! # LSTM gate order and weight layout
+//!
+//! One fused cell, gates in the order **i, f, g, o** (input, forget, cell candidate, output), one
+//! bias per gate:
+//!
+//! ```text
+//! gates = W_ih x + W_hh h + b              [4 * hidden], blocks [i | f | g | o]
+//! c'    = sigmoid(f) * c + sigmoid(i) * tanh(g)
+//! h'    = sigmoid(o) * tanh(c')
+//! ```
+//!
+//! At an episode start the state `(h, c)` is zero before the step. In weight files `W_ih` is
+//! `[4 * hidden, input]`, `W_hh` is `[4 * hidden, hidden]`, `b` is `[4 * hidden]`, row blocks in
+//! gate order. (The trainer keeps burn's input-major `[input, 4 * hidden]`; the export tool
+//! transposes.)
+//!
+//! # Weight-file tensors
+//!
+//! Every weight in a file is row-major f32 (before quantization) in PyTorch's layout: linear
+//! weights `[out, in]`, convolution weights `[out, in, kh, kw]`, biases `[out]`. BatchNorm is folded
+//! into the preceding convolution, so every convolution has a bias. Names, in the order
+//! [`ModelArch::for_each_tensor`] lists them:
+//!
+//! | name | shape | used to decide |
+//! |------|-------|----------------|
+//! | `encoder.conv{i}.w`, `encoder.conv{i}.b` | `[out, in, k, k]`, `[out]` | yes (conv encoder) |
+//! | `encoder.fc.w`, `encoder.fc.b` | `[feature_dim, flat]`, `[feature_dim]` | yes (conv encoder) |
+//! | `encoder.stem.w`, `encoder.stem.b` | `[64, 3, 7, 7]`, `[64]` | yes (ResNet-18) |
+//! | `encoder.layer{l}.{j}.conv{1,2}.{w,b}` | 3x3 | yes (ResNet-18, l = 1..=4, j = 0, 1) |
+//! | `encoder.layer{l}.0.down.{w,b}` | 1x1 | yes (ResNet-18, l = 2..=4) |
+//! | `wm.action_embed.w` | `[82, action_embed_dim]` (row 81 = start token) | yes |
+//! | `wm.lstm.w_ih`, `wm.lstm.w_hh`, `wm.lstm.b` | see above | yes |
+//! | `policy.actor.w`, `policy.actor.b` | `[81, hidden]`, `[81]` | yes |
+//! | `policy.critic.w`, `policy.critic.b` | `[1, hidden]`, `[1]` | no |
+//! | `wm.open_loop.w_ih`, `wm.open_loop.w_hh`, `wm.open_loop.b` | input `action_embed_dim` | no |
+//! | `wm.predictor.fc0.{w,b}`, `wm.predictor.fc1.{w,b}` | `[p, hidden]`, `[feature_dim, p]` | no |
+//!
+//! The EMA target encoder is a training device and never written. The context module of the
+//! `cawm` / `oracle` / `noise` variants adds its own tensors under `context.` (later layer).
+
+use crate::env::{NUM_ACTIONS, OBS_CHANNELS, OBS_SIZE};
+use core::fmt;
+
+/// Index of the start token in the action-embedding table: `e(a_{-1})` at an episode start.
+pub const START_TOKEN: usize = NUM_ACTIONS;
+
+/// The most convolution layers a [`ConvStack`] holds.
+pub const MAX_CONV_LAYERS: usize = 4;
+
+/// A size preset: the same network with other numbers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Preset {
+    /// For tests: trains in seconds.
+    Tiny,
+    /// CPU-friendly: Nature-DQN encoder, LSTM 256.
+    Small,
+    /// As in the paper: ResNet-18 encoder, LSTM 512 (for a GPU).
+    Paper,
+}
+
+impl Preset {
+    /// Every preset, smallest first.
+    pub const ALL: [Preset; 3] = [Preset::Tiny, Preset::Small, Preset::Paper];
+
+    /// The preset's name as written in configs and file metadata (`tiny`, `small`, `paper`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Preset::Tiny => "tiny",
+            Preset::Small => "small",
+            Preset::Paper => "paper",
+        }
+    }
+
+    /// The preset of that name, if any.
+    pub fn from_name(name: &str) -> Option<Preset> {
+        Preset::ALL.into_iter().find(|p| p.name() == name)
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Where the context vector `c_task` comes from (DESIGN.md "Variants").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Variant {
+    /// Context inferred by DINO from the episode's first observation.
+    Cawm,
+    /// No context input (`context_dim` 0): plain BYOL-Explore + PPO.
+    Byol,
+    /// A learned embedding of the true task id.
+    Oracle,
+    /// Fresh Gaussian noise each episode.
+    Noise,
+}
+
+impl Variant {
+    /// Every variant.
+    pub const ALL: [Variant; 4] = [
+        Variant::Cawm,
+        Variant::Byol,
+        Variant::Oracle,
+        Variant::Noise,
+    ];
+
+    /// The variant's name as written in configs and file metadata.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Variant::Cawm => "cawm",
+            Variant::Byol => "byol",
+            Variant::Oracle => "oracle",
+            Variant::Noise => "noise",
+        }
+    }
+
+    /// The variant of that name, if any.
+    pub fn from_name(name: &str) -> Option<Variant> {
+        Variant::ALL.into_iter().find(|v| v.name() == name)
+    }
+
+    /// Whether the LSTM receives a context vector.
+    pub const fn has_context(self) -> bool {
+        !matches!(self, Variant::Byol)
+    }
+}
+
+impl fmt::Display for Variant {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// One square convolution, followed by ReLU in the conv encoder.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct ConvLayer {
+    /// Input channels.
+    pub in_channels: usize,
+    /// Output channels.
+    pub out_channels: usize,
+    /// Kernel side.
+    pub kernel: usize,
+    /// Stride (both axes).
+    pub stride: usize,
+    /// Zero padding on every side.
+    pub padding: usize,
+}
+
+impl ConvLayer {
+    /// A layer without padding.
+    pub const fn new(
+        in_channels: usize,
+        out_channels: usize,
+        kernel: usize,
+        stride: usize,
+    ) -> Self {
+        ConvLayer {
+            in_channels,
+            out_channels,
+            kernel,
+            stride,
+            padding: 0,
+        }
+    }
+
+    /// Output side for an input side: `(in + 2 * padding - kernel) / stride + 1`.
+    pub const fn out_size(&self, in_size: usize) -> usize {
+        (in_size + 2 * self.padding - self.kernel) / self.stride + 1
+    }
+
+    /// Number of weights (without bias).
+    pub const fn weight_len(&self) -> usize {
+        self.out_channels * self.in_channels * self.kernel * self.kernel
+    }
+}
+
+/// Up to [`MAX_CONV_LAYERS`] convolutions applied in order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct ConvStack {
+    layers: [ConvLayer; MAX_CONV_LAYERS],
+    len: usize,
+}
+
+impl ConvStack {
+    /// A stack of the first `len` layers of `layers`.
+    ///
+    /// # Panics
+    ///
+    /// When `len` is 0 or above [`MAX_CONV_LAYERS`] (the presets are checked at compile time).
+    pub const fn new(layers: [ConvLayer; MAX_CONV_LAYERS], len: usize) -> Self {
+        assert!(len > 0 && len <= MAX_CONV_LAYERS);
+        ConvStack { layers, len }
+    }
+
+    /// The layers, first applied first.
+    pub fn layers(&self) -> &[ConvLayer] {
+        &self.layers[..self.len]
+    }
+
+    /// Spatial side after the whole stack for an input side.
+    pub const fn out_size(&self, in_size: usize) -> usize {
+        let mut size = in_size;
+        let mut i = 0;
+        while i < self.len {
+            size = self.layers[i].out_size(size);
+            i += 1;
+        }
+        size
+    }
+
+    /// Channels after the whole stack.
+    pub const fn out_channels(&self) -> usize {
+        self.layers[self.len - 1].out_channels
+    }
+
+    /// Length of the flattened output `[channels, side, side]` for an input side.
+    pub const fn flat_dim(&self, in_size: usize) -> usize {
+        let side = self.out_size(in_size);
+        self.out_channels() * side * side
+    }
+}
+
+/// The ResNet-18 trunk (see the module docs for the exact layout).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct ResNetArch {
+    /// Channels of the four stages.
+    pub widths: [usize; 4],
+    /// BasicBlocks per stage.
+    pub blocks: [usize; 4],
+    /// Stem convolution (7x7, stride 2, padding 3), followed by BatchNorm, ReLU, max-pool.
+    pub stem: ConvLayer,
+}
+
+impl ResNetArch {
+    /// The standard ResNet-18 on RGB input.
+    pub const RESNET18: ResNetArch = ResNetArch {
+        widths: [64, 128, 256, 512],
+        blocks: [2, 2, 2, 2],
+        stem: ConvLayer {
+            in_channels: 3,
+            out_channels: 64,
+            kernel: 7,
+            stride: 2,
+            padding: 3,
+        },
+    };
+
+    /// Pooled feature size (the last stage's width).
+    pub const fn feature_dim(&self) -> usize {
+        self.widths[3]
+    }
+}
+
+/// The observation encoder `f`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum EncoderArch {
+    /// Conv + ReLU layers, flatten, linear to `feature_dim`, ReLU.
+    Conv {
+        /// The convolutions.
+        convs: ConvStack,
+        /// Output size of the final linear layer.
+        feature_dim: usize,
+    },
+    /// ResNet-18 with global average pooling.
+    ResNet18(ResNetArch),
+}
+
+impl EncoderArch {
+    /// Size of `z_t`.
+    pub const fn feature_dim(&self) -> usize {
+        match self {
+            EncoderArch::Conv { feature_dim, .. } => *feature_dim,
+            EncoderArch::ResNet18(resnet) => resnet.feature_dim(),
+        }
+    }
+}
+
+/// One fused LSTM cell (gate order i, f, g, o; see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct LstmArch {
+    /// Input size per step.
+    pub input_dim: usize,
+    /// Hidden (and cell) state size.
+    pub hidden: usize,
+}
+
+impl LstmArch {
+    /// Rows of the fused gate matrices: `4 * hidden`.
+    pub const fn gates(&self) -> usize {
+        4 * self.hidden
+    }
+}
+
+/// The whole agent: encoder, world model, policy heads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct ModelArch {
+    /// The size preset.
+    pub preset: Preset,
+    /// The context source.
+    pub variant: Variant,
+    /// Observation channels (3, RGB).
+    pub obs_channels: usize,
+    /// Observation side in pixels (84).
+    pub obs_size: usize,
+    /// The encoder `f` (online and EMA target share it).
+    pub encoder: EncoderArch,
+    /// Number of actions (81); the embedding table has one more row, the start token.
+    pub num_actions: usize,
+    /// Size of the learned action embedding `e`.
+    pub action_embed_dim: usize,
+    /// Size of `c_task` in the LSTM input: 0 for `byol`.
+    pub context_dim: usize,
+    /// The closed-loop LSTM; `input_dim = feature_dim + action_embed_dim + context_dim`.
+    pub lstm: LstmArch,
+    /// The open-loop LSTM of the world model; input `action_embed_dim`, hidden = `lstm.hidden`.
+    pub open_loop: LstmArch,
+    /// Hidden size of the predictor MLP.
+    pub predictor_hidden: usize,
+    /// Open-loop horizon K of the BYOL-Explore loss.
+    pub horizon: usize,
+}
+
+const TINY_CONVS: ConvStack = ConvStack::new(
+    [
+        ConvLayer::new(OBS_CHANNELS, 8, 8, 4),
+        ConvLayer::new(8, 16, 4, 2),
+        ConvLayer::new(0, 0, 1, 1),
+        ConvLayer::new(0, 0, 1, 1),
+    ],
+    2,
+);
+
+const NATURE_CONVS: ConvStack = ConvStack::new(
+    [
+        ConvLayer::new(OBS_CHANNELS, 32, 8, 4),
+        ConvLayer::new(32, 64, 4, 2),
+        ConvLayer::new(64, 64, 3, 1),
+        ConvLayer::new(0, 0, 1, 1),
+    ],
+    3,
+);
+
+impl ModelArch {
+    /// The architecture of a preset for a variant.
+    ///
+    /// | preset | encoder | z | e | LSTM | predictor | K |
+    /// |--------|---------|---|---|------|-----------|---|
+    /// | `tiny` | 8x8/4 8, 4x4/2 16 (1296) -> 32 | 32 | 16 | 32 | 32 | 3 |
+    /// | `small` | Nature DQN: 8x8/4 32, 4x4/2 64, 3x3/1 64 (3136) -> 256 | 256 | 128 | 256 | 256 | 8 |
+    /// | `paper` | ResNet-18, pooled | 512 | 128 | 512 | 512 | 8 |
+    ///
+    /// `tiny` uses a 16-d action embedding instead of the paper's 128 to stay small. The context,
+    /// where a variant has one, has the size of the preset's pooled encoder feature (`z`).
+    pub const fn new(preset: Preset, variant: Variant) -> ModelArch {
+        let (encoder, action_embed_dim, hidden, predictor_hidden, horizon) = match preset {
+            Preset::Tiny => (
+                EncoderArch::Conv {
+                    convs: TINY_CONVS,
+                    feature_dim: 32,
+                },
+                16,
+                32,
+                32,
+                3,
+            ),
+            Preset::Small => (
+                EncoderArch::Conv {
+                    convs: NATURE_CONVS,
+                    feature_dim: 256,
+                },
+                128,
+                256,
+                256,
+                8,
+            ),
+            Preset::Paper => (
+                EncoderArch::ResNet18(ResNetArch::RESNET18),
+                128,
+                512,
+                512,
+                8,
+            ),
+        };
+        let feature_dim = encoder.feature_dim();
+        let context_dim = if variant.has_context() {
+            feature_dim
+        } else {
+            0
+        };
+        ModelArch {
+            preset,
+            variant,
+            obs_channels: OBS_CHANNELS,
+            obs_size: OBS_SIZE,
+            encoder,
+            num_actions: NUM_ACTIONS,
+            action_embed_dim,
+            context_dim,
+            lstm: LstmArch {
+                input_dim: feature_dim + action_embed_dim + context_dim,
+                hidden,
+            },
+            open_loop: LstmArch {
+                input_dim: action_embed_dim,
+                hidden,
+            },
+            predictor_hidden,
+            horizon,
+        }
+    }
+
+    /// Size of `z_t`.
+    pub const fn feature_dim(&self) -> usize {
+        self.encoder.feature_dim()
+    }
+
+    /// Rows of the action-embedding table: the actions plus the start token.
+    pub const fn action_embed_rows(&self) -> usize {
+        self.num_actions + 1
+    }
+
+    /// Every tensor of a weight file, in file order, with its shape and whether a decision uses
+    /// it. No allocation: `f` is called once per tensor.
+    pub fn for_each_tensor(&self, mut f: impl FnMut(&TensorSpec)) {
+        let mut emit = |name: TensorName, shape: &[usize], decision: bool| {
+            let mut dims = [0; 4];
+            dims[..shape.len()].copy_from_slice(shape);
+            f(&TensorSpec {
+                name,
+                dims,
+                rank: shape.len(),
+                decision,
+            });
+        };
+        let conv =
+            |emit: &mut dyn FnMut(TensorName, &[usize], bool), base: TensorName, l: ConvLayer| {
+                let (o, i, k) = (l.out_channels, l.in_channels, l.kernel);
+                emit(base.join("w"), &[o, i, k, k], true);
+                emit(base.join("b"), &[o], true);
+            };
+        match self.encoder {
+            EncoderArch::Conv { convs, feature_dim } => {
+                for (i, layer) in convs.layers().iter().enumerate() {
+                    conv(
+                        &mut emit,
+                        TensorName::new("encoder").join("conv").index(i),
+                        *layer,
+                    );
+                }
+                let flat = convs.flat_dim(self.obs_size);
+                emit(TensorName::new("encoder.fc.w"), &[feature_dim, flat], true);
+                emit(TensorName::new("encoder.fc.b"), &[feature_dim], true);
+            }
+            EncoderArch::ResNet18(resnet) => {
+                conv(&mut emit, TensorName::new("encoder.stem"), resnet.stem);
+                let mut in_ch = resnet.stem.out_channels;
+                for stage in 0..4 {
+                    let width = resnet.widths[stage];
+                    for block in 0..resnet.blocks[stage] {
+                        let base = TensorName::new("encoder.layer")
+                            .index(stage + 1)
+                            .join("")
+                            .index(block);
+                        let stride = if stage > 0 && block == 0 { 2 } else { 1 };
+                        let first = ConvLayer {
+                            in_channels: in_ch,
+                            out_channels: width,
+                            kernel: 3,
+                            stride,
+                            padding: 1,
+                        };
+                        conv(&mut emit, base.join("conv1"), first);
+                        let second = ConvLayer {
+                            in_channels: width,
+                            out_channels: width,
+                            kernel: 3,
+                            stride: 1,
+                            padding: 1,
+                        };
+                        conv(&mut emit, base.join("conv2"), second);
+                        if stride != 1 || in_ch != width {
+                            conv(
+                                &mut emit,
+                                base.join("down"),
+                                ConvLayer::new(in_ch, width, 1, stride),
+                            );
+                        }
+                        in_ch = width;
+                    }
+                }
+            }
+        }
+        let hidden = self.lstm.hidden;
+        emit(
+            TensorName::new("wm.action_embed.w"),
+            &[self.action_embed_rows(), self.action_embed_dim],
+            true,
+        );
+        emit(
+            TensorName::new("wm.lstm.w_ih"),
+            &[self.lstm.gates(), self.lstm.input_dim],
+            true,
+        );
+        emit(
+            TensorName::new("wm.lstm.w_hh"),
+            &[self.lstm.gates(), hidden],
+            true,
+        );
+        emit(TensorName::new("wm.lstm.b"), &[self.lstm.gates()], true);
+        emit(
+            TensorName::new("policy.actor.w"),
+            &[self.num_actions, hidden],
+            true,
+        );
+        emit(TensorName::new("policy.actor.b"), &[self.num_actions], true);
+        emit(TensorName::new("policy.critic.w"), &[1, hidden], false);
+        emit(TensorName::new("policy.critic.b"), &[1], false);
+        let ol = self.open_loop;
+        emit(
+            TensorName::new("wm.open_loop.w_ih"),
+            &[ol.gates(), ol.input_dim],
+            false,
+        );
+        emit(
+            TensorName::new("wm.open_loop.w_hh"),
+            &[ol.gates(), ol.hidden],
+            false,
+        );
+        emit(TensorName::new("wm.open_loop.b"), &[ol.gates()], false);
+        let (p, z) = (self.predictor_hidden, self.feature_dim());
+        emit(
+            TensorName::new("wm.predictor.fc0.w"),
+            &[p, ol.hidden],
+            false,
+        );
+        emit(TensorName::new("wm.predictor.fc0.b"), &[p], false);
+        emit(TensorName::new("wm.predictor.fc1.w"), &[z, p], false);
+        emit(TensorName::new("wm.predictor.fc1.b"), &[z], false);
+    }
+
+    /// Number of f32 parameters in a weight file (all tensors, or only those a decision uses).
+    pub fn num_params(&self, decision_only: bool) -> usize {
+        let mut n = 0;
+        self.for_each_tensor(|t| {
+            if t.decision || !decision_only {
+                n += t.num_elements();
+            }
+        });
+        n
+    }
+}
+
+/// The most bytes a [`TensorName`] holds.
+pub const MAX_NAME_LEN: usize = 48;
+
+/// A dotted tensor name (`wm.lstm.w_ih`) in a fixed buffer, built without allocation.
+#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+pub struct TensorName {
+    buf: [u8; MAX_NAME_LEN],
+    len: usize,
+}
+
+impl TensorName {
+    /// A name from a string.
+    ///
+    /// # Panics
+    ///
+    /// When the name is longer than [`MAX_NAME_LEN`] bytes (names are the fixed ones above).
+    pub fn new(name: &str) -> TensorName {
+        TensorName {
+            buf: [0; MAX_NAME_LEN],
+            len: 0,
+        }
+        .push(name.as_bytes())
+    }
+
+    fn push(mut self, bytes: &[u8]) -> TensorName {
+        let end = self.len + bytes.len();
+        assert!(end <= MAX_NAME_LEN, "tensor name too long");
+        self.buf[self.len..end].copy_from_slice(bytes);
+        self.len = end;
+        self
+    }
+
+    /// `self` + `.` + `part` (no dot when `self` ends in one or `part` is empty and this is an
+    /// index join).
+    pub fn join(self, part: &str) -> TensorName {
+        self.push(b".").push(part.as_bytes())
+    }
+
+    /// `self` with a decimal index appended (`conv` -> `conv0`; after `join("")`, `layer1.0`).
+    pub fn index(self, i: usize) -> TensorName {
+        let mut digits = [0u8; 20];
+        let mut n = i;
+        let mut k = digits.len();
+        loop {
+            k -= 1;
+            digits[k] = b'0' + (n % 10) as u8;
+            n /= 10;
+            if n == 0 {
+                break;
+            }
+        }
+        self.push(&digits[k..])
+    }
+
+    /// The name as text.
+    pub fn as_str(&self) -> &str {
+        // Only whole `&str`s and ASCII digits are ever pushed.
+        core::str::from_utf8(&self.buf[..self.len]).unwrap_or("")
+    }
+}
+
+impl fmt::Display for TensorName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl fmt::Debug for TensorName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+/// One tensor of a weight file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct TensorSpec {
+    /// Stable dotted name.
+    pub name: TensorName,
+    /// Shape in the file's (PyTorch) layout; entries past `rank` are 0.
+    pub dims: [usize; 4],
+    /// Number of dimensions.
+    pub rank: usize,
+    /// Whether a decision (encoder -> LSTM -> actor) reads it; the rest serve training.
+    pub decision: bool,
+}
+
+impl TensorSpec {
+    /// The shape, `rank` entries.
+    pub fn shape(&self) -> &[usize] {
+        &self.dims[..self.rank]
+    }
+
+    /// Number of elements.
+    pub fn num_elements(&self) -> usize {
+        self.shape().iter().product()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_is_the_nature_dqn_encoder() {
+        let arch = ModelArch::new(Preset::Small, Variant::Byol);
+        let EncoderArch::Conv { convs, feature_dim } = arch.encoder else {
+            panic!("conv encoder")
+        };
+        assert_eq!(convs.out_size(84), 7);
+        assert_eq!(convs.flat_dim(84), 3136);
+        assert_eq!(feature_dim, 256);
+        assert_eq!(
+            arch.lstm,
+            LstmArch {
+                input_dim: 256 + 128,
+                hidden: 256
+            }
+        );
+        assert_eq!(
+            ModelArch::new(Preset::Small, Variant::Cawm).lstm.input_dim,
+            256 + 128 + 256
+        );
+    }
+
+    #[test]
+    fn tiny_flattens_to_1296() {
+        let EncoderArch::Conv { convs, .. } = ModelArch::new(Preset::Tiny, Variant::Byol).encoder
+        else {
+            panic!("conv encoder")
+        };
+        assert_eq!(convs.flat_dim(84), 16 * 9 * 9);
+    }
+
+    #[test]
+    fn tensor_names_are_dotted_paths() {
+        let mut names = [TensorName::new(""); 64];
+        let mut n = 0;
+        ModelArch::new(Preset::Paper, Variant::Byol).for_each_tensor(|t| {
+            names[n] = t.name;
+            n += 1;
+        });
+        let has = |s: &str| names[..n].iter().any(|x| x.as_str() == s);
+        assert!(has("encoder.stem.w"));
+        assert!(has("encoder.layer1.0.conv1.w"));
+        assert!(has("encoder.layer4.1.conv2.b"));
+        assert!(has("encoder.layer2.0.down.w"));
+        assert!(!has("encoder.layer1.0.down.w"));
+        assert!(has("wm.lstm.w_ih") && has("policy.actor.w"));
+        let mut small = [TensorName::new(""); 64];
+        let mut m = 0;
+        ModelArch::new(Preset::Small, Variant::Byol).for_each_tensor(|t| {
+            small[m] = t.name;
+            m += 1;
+        });
+        assert_eq!(small[0].as_str(), "encoder.conv0.w");
+        assert_eq!(small[5].as_str(), "encoder.conv2.b");
+        assert_eq!(small[6].as_str(), "encoder.fc.w");
+    }
+
+    #[test]
+    fn small_decision_params_are_about_1_8_million() {
+        // conv 6144+32 + 32768+64 + 36864+64, fc 802816+256, embed 82*128, LSTM 4*256*(384+256+1),
+        // actor 81*257.
+        let n = ModelArch::new(Preset::Small, Variant::Byol).num_params(true);
+        assert_eq!(n, 6176 + 32832 + 36928 + 803072 + 10496 + 656384 + 20817);
+    }
+
+    #[test]
+    fn names_round_trip() {
+        for p in Preset::ALL {
+            assert_eq!(Preset::from_name(p.name()), Some(p));
+        }
+        for v in Variant::ALL {
+            assert_eq!(Variant::from_name(v.name()), Some(v));
+        }
+        assert_eq!(TensorName::new("a").index(120).as_str(), "a120");
+    }
+}

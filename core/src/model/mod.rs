@@ -1,0 +1,13 @@
+//! The CaWM network, described once for every crate.
+//!
+//! [`arch`] holds the architecture of each preset ([`ModelArch`]): layer shapes, the LSTM gate
+//! order and weight layout, and the stable tensor names of the weight files. The trainer builds
+//! its burn modules from it, the export tool writes files that follow it, and the inference core
+//! (a later layer) runs exactly what it describes. Plain `Copy` data, no allocation.
+
+pub mod arch;
+
+pub use arch::{
+    ConvLayer, ConvStack, EncoderArch, LstmArch, MAX_CONV_LAYERS, ModelArch, Preset, ResNetArch,
+    START_TOKEN, TensorName, TensorSpec, Variant,
+};
