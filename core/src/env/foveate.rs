@@ -61,21 +61,34 @@ impl<'a> Scene<'a> {
 /// ```
 pub fn foveate(scene: &Scene<'_>, cell: Cell, out: &mut Observation) {
     let (x0, y0) = cell.crop_origin();
-    // Valid pixel columns of the crop, as a byte range of each output row.
+    // Rows of the crop inside the scene: [top, bottom); the rest is padding.
+    let top = (-y0).clamp(0, OBS_SIZE as i32) as usize;
+    let bottom = (SCENE_HEIGHT as i32 - y0).clamp(0, OBS_SIZE as i32) as usize;
+    out[..top * ROW_BYTES].fill(0);
+    out[bottom * ROW_BYTES..].fill(0);
+    // Valid pixel columns of the crop, as a byte range [left, left + len) of each row.
     let xs = x0.max(0);
     let xe = (x0 + OBS_SIZE as i32).min(SCENE_WIDTH as i32);
     let left = (xs - x0) as usize * OBS_CHANNELS;
     let len = (xe - xs).max(0) as usize * OBS_CHANNELS;
-    for (r, dst) in out.chunks_exact_mut(ROW_BYTES).enumerate() {
-        let y = y0 + r as i32;
-        if y < 0 || y >= SCENE_HEIGHT as i32 {
-            dst.fill(0);
-            continue;
+    let first = ((y0 + top as i32) as usize * SCENE_WIDTH + xs as usize) * OBS_CHANNELS;
+    let rows = out[top * ROW_BYTES..bottom * ROW_BYTES].chunks_exact_mut(ROW_BYTES);
+    let srcs = scene.rgb[first..].chunks(SCENE_WIDTH * OBS_CHANNELS);
+    if len == ROW_BYTES {
+        // Interior columns (all but the two outer grid columns): fixed-size row copies, which
+        // the compiler inlines as vector moves instead of one memcpy call per row.
+        for (dst, src) in rows.zip(srcs) {
+            let dst: &mut [u8; ROW_BYTES] = dst.try_into().expect("row of ROW_BYTES");
+            *dst = src[..ROW_BYTES]
+                .try_into()
+                .expect("scene row holds a crop row");
         }
-        let src = (y as usize * SCENE_WIDTH + xs as usize) * OBS_CHANNELS;
-        dst[..left].fill(0);
-        dst[left..left + len].copy_from_slice(&scene.rgb[src..src + len]);
-        dst[left + len..].fill(0);
+    } else {
+        for (dst, src) in rows.zip(srcs) {
+            dst[..left].fill(0);
+            dst[left..left + len].copy_from_slice(&src[..len]);
+            dst[left + len..].fill(0);
+        }
     }
 }
 
@@ -83,7 +96,7 @@ pub fn foveate(scene: &Scene<'_>, cell: Cell, out: &mut Observation) {
 /// normalization: the encoders learn their own input scale). `hwc` holds `n` observations of
 /// `OBS_LEN` bytes, `chw` the same count of floats; the batch layout is `[n, 3, 84, 84]`.
 pub fn hwc_to_chw_f32(hwc: &[u8], chw: &mut [f32]) -> Result<(), EnvError> {
-    if hwc.len() % OBS_LEN != 0 || chw.len() != hwc.len() {
+    if !hwc.len().is_multiple_of(OBS_LEN) || chw.len() != hwc.len() {
         return Err(EnvError::BufferSize {
             expected: hwc.len() - hwc.len() % OBS_LEN,
             got: chw.len(),

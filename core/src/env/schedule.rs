@@ -49,7 +49,7 @@ pub fn draw_round(
             got: starts.len(),
         });
     }
-    if envs_per_task == 0 || tasks.is_empty() || tasks.len() % envs_per_task != 0 {
+    if envs_per_task == 0 || tasks.is_empty() || !tasks.len().is_multiple_of(envs_per_task) {
         return Err(EnvError::GroupSize {
             num_envs: tasks.len() as u32,
             envs_per_task: envs_per_task as u32,

@@ -64,7 +64,7 @@ impl<'a> VecEnv<'a> {
                 num_tasks: tasks.len() as u32,
             });
         }
-        if num_envs == 0 || envs_per_task == 0 || num_envs % envs_per_task != 0 {
+        if num_envs == 0 || envs_per_task == 0 || !num_envs.is_multiple_of(envs_per_task) {
             return Err(EnvError::GroupSize {
                 num_envs: num_envs as u32,
                 envs_per_task: envs_per_task as u32,
