@@ -4,5 +4,10 @@
 //! [`scanpath`] (recorded scanpaths in, per-step JSON out) and [`render`] (a scene with its grid,
 //! target and a scanpath, as PNG). The environment rules themselves live in `cawm-core`.
 
+pub mod byol;
+pub mod gae;
+pub mod grad;
+pub mod nn;
+pub mod ppo;
 pub mod render;
 pub mod scanpath;
