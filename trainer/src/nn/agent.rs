@@ -12,7 +12,7 @@ use super::lstm::{FusedLstm, FusedLstmConfig, LstmSequence, LstmState};
 use super::world_model::{OpenLoop, OpenLoopConfig};
 
 /// The trainable agent (online networks). The EMA target encoder is kept beside it
-/// (`nn::ema::ema_copy(&agent.encoder)`).
+/// (`nn::ema::ema_copy(EncoderConfig::from_arch(..).init(device), &agent.encoder)`).
 #[derive(Module, Debug)]
 pub struct Agent {
     /// Online encoder `f` (`encoder.*`).
@@ -241,7 +241,10 @@ mod tests {
         device.seed(3);
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
         let mut agent = init_agent(&arch, &device);
-        let target = ema_copy(&agent.encoder);
+        let target = ema_copy(
+            EncoderConfig::from_arch(&arch.encoder, arch.obs_size).init(&device),
+            &agent.encoder,
+        );
         let (b, t, k) = (2, 5, arch.horizon);
         let o = obs(b, t, &device);
         let prev = Tensor::<2, Int>::from_ints([[81, 3, 4, 5, 6], [81, 7, 8, 81, 9]], &device);

@@ -2,11 +2,12 @@
 //!
 //! `target <- momentum * target + (1 - momentum) * online`, parameter by parameter, matched by
 //! their order in the module tree (both modules have the same type and configuration). Works for
-//! any burn `Module` through `Module::visit` / `Module::map`; BatchNorm running statistics are
-//! parameters too (burn's `RunningState` is not visited as a float parameter, so the target keeps
-//! its own running statistics).
+//! any burn `Module` through `Module::visit` / `Module::map`. burn visits BatchNorm running
+//! statistics (`RunningState`) as float parameters too, so the target's running statistics are
+//! the EMA of the online ones. A `RunningState` is shared between clones of a module (one
+//! `Arc<Mutex<_>>`), so a target is built from a freshly initialized module, never a clone.
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::tensor::Tensor;
 
 /// Collects every float parameter of a module, detached and flattened, in tree order.
@@ -27,7 +28,6 @@ impl ModuleVisitor for Collect {
 struct Blend {
     online: std::vec::IntoIter<Tensor<1>>,
     momentum: f64,
-    fresh_ids: bool,
 }
 
 impl ModuleMapper for Blend {
@@ -49,18 +49,16 @@ impl ModuleMapper for Blend {
         } else {
             own.detach().mul_scalar(self.momentum) + online.mul_scalar(1.0 - self.momentum)
         };
-        let id = if self.fresh_ids { ParamId::new() } else { id };
         Param::from_mapped_value(id, value.detach(), mapper).set_require_grad(false)
     }
 }
 
-fn blend<M: Module>(target: M, online: &M, momentum: f64, fresh_ids: bool) -> M {
+fn blend<M: Module>(target: M, online: &M, momentum: f64) -> M {
     let mut collect = Collect { values: Vec::new() };
     online.visit(&mut collect);
     let mut mapper = Blend {
         online: collect.values.into_iter(),
         momentum,
-        fresh_ids,
     };
     let target = target.map(&mut mapper);
     assert!(
@@ -70,9 +68,11 @@ fn blend<M: Module>(target: M, online: &M, momentum: f64, fresh_ids: bool) -> M 
     target
 }
 
-/// A target copy of `online`: same values, its own parameter ids, no gradients.
-pub fn ema_copy<M: Module>(online: &M) -> M {
-    blend(online.clone(), online, 0.0, true)
+/// A target copy of `online`: `fresh` (a newly initialized module of the same configuration,
+/// which brings its own parameter ids and running-statistics buffers) with `online`'s values
+/// and gradients disabled.
+pub fn ema_copy<M: Module>(fresh: M, online: &M) -> M {
+    blend(fresh, online, 0.0)
 }
 
 /// One EMA step: `target <- momentum * target + (1 - momentum) * online` for every parameter.
@@ -82,7 +82,7 @@ pub fn ema_update<M: Module>(target: M, online: &M, momentum: f64) -> M {
         (0.0..=1.0).contains(&momentum),
         "EMA momentum {momentum} outside [0, 1]"
     );
-    blend(target, online, momentum, false)
+    blend(target, online, momentum)
 }
 
 #[cfg(test)]
@@ -100,7 +100,7 @@ mod tests {
     fn target_gets_no_gradient_and_follows_the_ema() {
         let device = Device::default().autodiff();
         let online = LinearConfig::new(3, 2).init(&device);
-        let target = ema_copy(&online);
+        let target = ema_copy(LinearConfig::new(3, 2).init(&device), &online);
         assert_eq!(weight(&online), weight(&target));
         assert!(!target.weight.val().is_require_grad());
         assert_ne!(target.weight.id, online.weight.id);
