@@ -5,9 +5,13 @@
 //! target and a scanpath, as PNG). The environment rules themselves live in `cawm-core`.
 
 pub mod byol;
+pub mod config;
+pub mod evaluate;
 pub mod gae;
 pub mod grad;
 pub mod nn;
+pub mod plot;
 pub mod ppo;
 pub mod render;
+pub mod run;
 pub mod scanpath;

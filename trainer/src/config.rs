@@ -1,0 +1,344 @@
+//! The one flat training configuration: every hyperparameter named once (CleanRL's names where
+//! it has one), with a doc line and a default, printed at start and saved with the run as TOML.
+//!
+//! Derived sizes are computed and checked once, by [`TrainConfig::validate`], before any work.
+
+use std::path::PathBuf;
+
+use cawm_core::model::arch::{Preset, Variant};
+use serde::{Deserialize, Serialize};
+
+/// Why a configuration is unusable. The message names the field and the constraint.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("invalid config: {field} = {value}: {reason}")]
+pub struct ConfigError {
+    /// The offending field.
+    pub field: &'static str,
+    /// Its value, as written.
+    pub value: String,
+    /// The rule it breaks.
+    pub reason: String,
+}
+
+fn bad(field: &'static str, value: impl ToString, reason: impl Into<String>) -> ConfigError {
+    ConfigError {
+        field,
+        value: value.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// Everything a training run depends on. `TrainConfig::new(preset, variant)` gives the defaults.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    // --- run -------------------------------------------------------------------------------
+    /// Network size preset: `tiny`, `small` or `paper`.
+    pub preset: String,
+    /// Context source: `cawm`, `byol`, `oracle` or `noise`.
+    pub variant: String,
+    /// Seed of everything random in the run (same seed, same numbers).
+    pub seed: u64,
+    /// Task manifest (scenes and hidden targets).
+    pub manifest: PathBuf,
+    /// Tasks to train on (indices into the manifest); empty means all of them.
+    pub tasks: Vec<u16>,
+    /// Training episodes in the whole run (the paper: 4000).
+    pub total_episodes: u64,
+
+    // --- rollouts ----------------------------------------------------------------------------
+    /// Parallel episodes per rollout round (M).
+    pub num_envs: usize,
+    /// Episodes of a round that share one task (a DINO positive group); `num_envs` = all.
+    pub envs_per_task: usize,
+    /// Rollout rounds per PPO update, so that one update never sees a single task only.
+    pub rounds_per_update: usize,
+
+    // --- PPO (paper Appendix A) ------------------------------------------------------------
+    /// AdamW learning rate, all components.
+    pub learning_rate: f64,
+    /// AdamW weight decay.
+    pub weight_decay: f64,
+    /// Discount factor.
+    pub gamma: f64,
+    /// GAE lambda.
+    pub gae_lambda: f64,
+    /// PPO epochs per update.
+    pub update_epochs: usize,
+    /// BPTT sequence length: each episode is cut into chunks of this many steps.
+    pub seq_len: usize,
+    /// Time steps per minibatch (whole sequences of `seq_len`, grouped by environment).
+    pub minibatch_steps: usize,
+    /// Policy-ratio clip.
+    pub clip_coef: f64,
+    /// Clip the value loss around the old values as well.
+    pub clip_vloss: bool,
+    /// Value-loss coefficient.
+    pub vf_coef: f64,
+    /// Entropy-bonus coefficient.
+    pub ent_coef: f64,
+    /// Early stop of an update's epochs once the approximate KL exceeds this (0 disables).
+    pub target_kl: f64,
+    /// Global gradient-norm clip across all parameters (0 disables).
+    pub max_grad_norm: f64,
+    /// Normalize advantages within each minibatch.
+    pub norm_adv: bool,
+
+    // --- world model (BYOL-Explore) ----------------------------------------------------------
+    /// Intrinsic-reward coefficient beta in `r = r_ext + beta * r_int`.
+    pub intrinsic_coef: f64,
+    /// EMA decay of the target encoder.
+    pub target_ema: f64,
+    /// EMA decay of the intrinsic-reward normalization statistics.
+    pub reward_norm_ema: f64,
+    /// Weight of the BYOL world-model loss next to the PPO loss.
+    pub wm_coef: f64,
+
+    // --- evaluation (DESIGN.md protocol) -----------------------------------------------------
+    /// Evaluate every this many training episodes (the paper: 10).
+    pub eval_every_episodes: u64,
+    /// Start cells per task in the periodic evaluations.
+    pub eval_starts_per_task: usize,
+    /// Start cells per task in the final evaluation (at least 50).
+    pub final_eval_starts_per_task: usize,
+    /// Seed of the fixed evaluation start cells (the same at every evaluation).
+    pub eval_seed: u64,
+    /// Sample actions from the policy at evaluation (false: argmax).
+    pub eval_sample: bool,
+    /// Episodes per task of the random-policy reference simulation.
+    pub reference_episodes: u32,
+
+    // --- checkpoints -------------------------------------------------------------------------
+    /// Checkpoint every this many training episodes (and at the end).
+    pub checkpoint_every_episodes: u64,
+    /// Checkpoints kept on disk (the oldest are removed).
+    pub keep_checkpoints: usize,
+}
+
+impl TrainConfig {
+    /// The defaults for a preset and variant: Appendix A's PPO numbers, sizes fit for the preset.
+    pub fn new(preset: Preset, variant: Variant) -> TrainConfig {
+        let (num_envs, total_episodes, eval_starts) = match preset {
+            Preset::Tiny => (8, 64, 1),
+            Preset::Small => (16, 4000, 2),
+            Preset::Paper => (16, 4000, 5),
+        };
+        TrainConfig {
+            preset: preset.name().into(),
+            variant: variant.name().into(),
+            seed: 0,
+            manifest: PathBuf::from("assets/tasks.toml"),
+            tasks: Vec::new(),
+            total_episodes,
+            num_envs,
+            envs_per_task: num_envs,
+            rounds_per_update: 4,
+            learning_rate: 3e-4,
+            weight_decay: 1e-4,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            update_epochs: 5,
+            seq_len: 16,
+            minibatch_steps: 128,
+            clip_coef: 0.2,
+            clip_vloss: true,
+            vf_coef: 0.5,
+            ent_coef: 0.01,
+            target_kl: 0.015,
+            max_grad_norm: 0.5,
+            norm_adv: true,
+            intrinsic_coef: 0.1,
+            target_ema: 0.99,
+            reward_norm_ema: 0.99,
+            wm_coef: 1.0,
+            eval_every_episodes: 10,
+            eval_starts_per_task: eval_starts,
+            final_eval_starts_per_task: 50,
+            eval_seed: 12345,
+            eval_sample: true,
+            reference_episodes: 10_000,
+            checkpoint_every_episodes: 200,
+            keep_checkpoints: 3,
+        }
+    }
+
+    /// The preset, parsed.
+    pub fn preset(&self) -> Result<Preset, ConfigError> {
+        Preset::from_name(&self.preset)
+            .ok_or_else(|| bad("preset", &self.preset, "expected tiny, small or paper"))
+    }
+
+    /// The variant, parsed.
+    pub fn variant(&self) -> Result<Variant, ConfigError> {
+        Variant::from_name(&self.variant).ok_or_else(|| {
+            bad(
+                "variant",
+                &self.variant,
+                "expected cawm, byol, oracle or noise",
+            )
+        })
+    }
+
+    /// Check every field against its rule and the derived sizes against each other. `num_tasks`
+    /// is the manifest's task count. Called once, before any work.
+    pub fn validate(&self, num_tasks: usize) -> Result<(), ConfigError> {
+        self.preset()?;
+        self.variant()?;
+        let positive = |field: &'static str, v: u64| {
+            if v == 0 {
+                Err(bad(field, v, "must be at least 1"))
+            } else {
+                Ok(())
+            }
+        };
+        positive("total_episodes", self.total_episodes)?;
+        positive("num_envs", self.num_envs as u64)?;
+        positive("envs_per_task", self.envs_per_task as u64)?;
+        positive("rounds_per_update", self.rounds_per_update as u64)?;
+        positive("update_epochs", self.update_epochs as u64)?;
+        positive("seq_len", self.seq_len as u64)?;
+        positive("minibatch_steps", self.minibatch_steps as u64)?;
+        positive("eval_every_episodes", self.eval_every_episodes)?;
+        positive("eval_starts_per_task", self.eval_starts_per_task as u64)?;
+        positive("checkpoint_every_episodes", self.checkpoint_every_episodes)?;
+        positive("keep_checkpoints", self.keep_checkpoints as u64)?;
+        positive("reference_episodes", self.reference_episodes as u64)?;
+        if !self.num_envs.is_multiple_of(self.envs_per_task) {
+            return Err(bad(
+                "envs_per_task",
+                self.envs_per_task,
+                format!("must divide num_envs ({})", self.num_envs),
+            ));
+        }
+        if self.variant()? == Variant::Cawm && self.envs_per_task < 2 {
+            return Err(bad(
+                "envs_per_task",
+                self.envs_per_task,
+                "cawm needs at least 2 episodes per task for DINO pairs",
+            ));
+        }
+        if !self.minibatch_steps.is_multiple_of(self.seq_len) {
+            return Err(bad(
+                "minibatch_steps",
+                self.minibatch_steps,
+                format!("must be a multiple of seq_len ({})", self.seq_len),
+            ));
+        }
+        if self.final_eval_starts_per_task < 50 {
+            return Err(bad(
+                "final_eval_starts_per_task",
+                self.final_eval_starts_per_task,
+                "the protocol needs at least 50",
+            ));
+        }
+        for (field, v) in [
+            ("learning_rate", self.learning_rate),
+            ("clip_coef", self.clip_coef),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(field, v, "must be a finite number above 0"));
+            }
+        }
+        for (field, v) in [
+            ("weight_decay", self.weight_decay),
+            ("vf_coef", self.vf_coef),
+            ("ent_coef", self.ent_coef),
+            ("target_kl", self.target_kl),
+            ("max_grad_norm", self.max_grad_norm),
+            ("intrinsic_coef", self.intrinsic_coef),
+            ("wm_coef", self.wm_coef),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(field, v, "must be a finite number, 0 or above"));
+            }
+        }
+        for (field, v) in [
+            ("gamma", self.gamma),
+            ("gae_lambda", self.gae_lambda),
+            ("target_ema", self.target_ema),
+            ("reward_norm_ema", self.reward_norm_ema),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(bad(field, v, "must lie in [0, 1]"));
+            }
+        }
+        if num_tasks == 0 {
+            return Err(bad("manifest", self.manifest.display(), "holds no task"));
+        }
+        if let Some(&t) = self.tasks.iter().find(|&&t| t as usize >= num_tasks) {
+            return Err(bad(
+                "tasks",
+                t,
+                format!("the manifest has tasks 0..{num_tasks}"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The task indices a run trains on (`tasks`, or every task of the manifest).
+    pub fn active_tasks(&self, num_tasks: usize) -> Vec<u16> {
+        if self.tasks.is_empty() {
+            (0..num_tasks as u16).collect()
+        } else {
+            self.tasks.clone()
+        }
+    }
+
+    /// The config as TOML, for `config.toml` and the start-of-run printout.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a TrainConfig always serializes")
+    }
+
+    /// Parse a config written by [`TrainConfig::to_toml`].
+    pub fn from_toml(text: &str) -> Result<TrainConfig, String> {
+        toml::from_str(text).map_err(|e| e.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_for_every_preset_and_variant() {
+        for p in Preset::ALL {
+            for v in Variant::ALL {
+                TrainConfig::new(p, v).validate(20).unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn toml_round_trips() {
+        let mut c = TrainConfig::new(Preset::Small, Variant::Byol);
+        c.tasks = vec![3];
+        assert_eq!(TrainConfig::from_toml(&c.to_toml()).unwrap(), c);
+        assert!(TrainConfig::from_toml("seed = 1\nbogus = 2").is_err());
+    }
+
+    #[test]
+    fn bad_values_name_the_field() {
+        let base = TrainConfig::new(Preset::Tiny, Variant::Byol);
+        let check = |f: &dyn Fn(&mut TrainConfig), field: &str| {
+            let mut c = base.clone();
+            f(&mut c);
+            let e = c.validate(20).unwrap_err();
+            assert_eq!(e.field, field, "{e}");
+        };
+        check(&|c| c.num_envs = 0, "num_envs");
+        check(&|c| c.envs_per_task = 3, "envs_per_task");
+        check(&|c| c.gamma = 1.5, "gamma");
+        check(&|c| c.learning_rate = f64::NAN, "learning_rate");
+        check(&|c| c.tasks = vec![20], "tasks");
+        check(&|c| c.minibatch_steps = 100, "minibatch_steps");
+        check(
+            &|c| c.final_eval_starts_per_task = 10,
+            "final_eval_starts_per_task",
+        );
+        check(&|c| c.preset = "huge".into(), "preset");
+        check(&|c| c.variant = "dreamer".into(), "variant");
+        let mut c = TrainConfig::new(Preset::Tiny, Variant::Cawm);
+        c.envs_per_task = 1;
+        assert_eq!(c.validate(20).unwrap_err().field, "envs_per_task");
+    }
+}
