@@ -1,6 +1,6 @@
 //! # cawm-trainer
 //!
-//! Training of CaWM agents on Multi-FoE, and the research tools around the environment:
+//! Training of CaWM agents on Multi-FoE ([`train`], [`rollout`]), and the research tools around the environment:
 //! [`scanpath`] (recorded scanpaths in, per-step JSON out) and [`render`] (a scene with its grid,
 //! target and a scanpath, as PNG). The environment rules themselves live in `cawm-core`.
 
@@ -13,5 +13,7 @@ pub mod nn;
 pub mod plot;
 pub mod ppo;
 pub mod render;
+pub mod rollout;
 pub mod run;
 pub mod scanpath;
+pub mod train;

@@ -38,7 +38,17 @@ impl PolicyHeadsConfig {
             .with_initializer(Initializer::Uniform { min: -k, max: k })
             .init(device);
         let mut actor = actor;
-        actor.bias = actor.bias.map(|b| b.map(|t| t.zeros_like()));
+        // `zeros_like` gives a tensor outside the autodiff graph: mark it trainable again.
+        actor.bias = actor.bias.map(|b| {
+            b.map(|t| {
+                let z = t.zeros_like();
+                if z.device().is_autodiff() {
+                    z.require_grad()
+                } else {
+                    z
+                }
+            })
+        });
         let critic = LinearConfig::new(self.d_hidden, 1).init(device);
         PolicyHeads { actor, critic }
     }

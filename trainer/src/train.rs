@@ -1,0 +1,1269 @@
+//! `cawm-train train`: BYOL-Explore world model + recurrent PPO on Multi-FoE, one run on disk.
+//!
+//! The loop, top to bottom (CleanRL's `ppo_atari_lstm.py` with BYOL-Explore's intrinsic
+//! reward):
+//!
+//! 1. setup: task set, config check, references, agent + EMA target encoder + AdamW, seeded
+//!    Rng streams (or everything restored from the latest checkpoint with `--resume`);
+//! 2. per update: `rounds_per_update` rounds of `num_envs` episodes ([`collect_round`], one
+//!    batched forward per time step with the `valid()` model);
+//! 3. intrinsic reward of every transition from the world model (no gradient), normalized by
+//!    [`IntrinsicRewardNormalizer`]; `r = r_ext + intrinsic_coef * r_int`; GAE;
+//! 4. `update_epochs` epochs over minibatches of whole sequences; loss = PPO + `wm_coef` * BYOL;
+//!    global-norm clip; AdamW; EMA update of the target encoder after each step; target-KL early
+//!    stop checked after each epoch (as CleanRL);
+//! 5. evaluation every `eval_every_episodes` (checked at update boundaries), metrics.csv and
+//!    curve.png rewritten; checkpoint every `checkpoint_every_episodes` (update boundaries only,
+//!    with every piece of state, so a resumed run gives the same numbers);
+//! 6. the final evaluation (`final_eval_starts_per_task` per task) -> `final_eval.json`.
+//!
+//! Choices written down here:
+//! - The EMA-target embeddings of a whole update's observations are computed once, after the
+//!   rollout (with the target as it is then), and serve both the intrinsic reward and the BYOL
+//!   targets of every minibatch of the update (the target moves by `1 - target_ema` per step;
+//!   recomputing it per minibatch would cost another encoder pass).
+//! - Open-loop predictions stay inside a sequence chunk (they never cross a chunk boundary).
+//! - The evaluation runs on the training tasks (`tasks`, all 20 by default).
+//! - An update never stops inside a round: the last update runs only the rounds still needed
+//!   for `total_episodes` (so the count ends on a multiple of `num_envs`).
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::store::ModuleRecord;
+use burn::tensor::{Bytes, Device, Int, Tensor, TensorData};
+use cawm_core::assets::TaskSet;
+use cawm_core::env::{NUM_ACTIONS, OBS_LEN, Task, TaskId, VecEnv, hwc_to_chw_f32};
+use cawm_core::model::{ModelArch, START_TOKEN, Variant};
+use cawm_core::rng::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::byol::{
+    IntrinsicRewardNormalizer, byol_loss, intrinsic_rewards, normalized_l2, open_loop_targets,
+    open_loop_valid_mask,
+};
+use crate::config::{ConfigError, TrainConfig};
+use crate::evaluate::{EvalReport, Policy, References, evaluate};
+use crate::gae::{GaeInput, gae};
+use crate::grad::{clip_grad_norm, global_grad_norm};
+use crate::nn::{Agent, Encoder, EncoderConfig, LstmSequence, LstmState, ema_copy, ema_update};
+use crate::nn::{encode_with, init_agent};
+use crate::ppo::{PpoBatch, PpoCoefs, ppo_loss};
+use crate::rollout::{
+    EpisodeRecord, EpisodeTargets, RolloutModel, argmax, build_batch, collect_round, sample_action,
+    sequences, step_batch, to_vec,
+};
+use crate::run::{
+    MetricsRow, RunDir, RunError, decode_sections, encode_sections, write_atomic, write_metrics_csv,
+};
+
+/// Why a training run could not start or go on.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A configuration value breaks its rule.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The run folder or a checkpoint is unusable.
+    #[error(transparent)]
+    Run(#[from] RunError),
+    /// The task manifest or a scene could not be read.
+    #[error("{0}")]
+    Assets(String),
+    /// A command-line value or combination is unusable.
+    #[error("{0}")]
+    Usage(String),
+    /// A checkpoint's contents do not fit this run.
+    #[error("{path}: checkpoint does not fit this run: {reason}")]
+    Checkpoint {
+        /// The checkpoint.
+        path: PathBuf,
+        /// What was wrong.
+        reason: String,
+    },
+    /// The environment refused a call (a bug, reported rather than panicking).
+    #[error("environment: {0}")]
+    Env(#[from] cawm_core::env::EnvError),
+}
+
+/// Everything one `train` call needs besides the config.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// The resolved config (on resume: the run folder's `config.toml`).
+    pub config: TrainConfig,
+    /// The run folder.
+    pub out: PathBuf,
+    /// Continue the run in `out` from its latest checkpoint.
+    pub resume: bool,
+    /// Stop (as if killed) after the first update that reaches this many training episodes,
+    /// without a final checkpoint or evaluation: for testing resume. `None`: run to the end.
+    pub stop_after_episodes: Option<u64>,
+    /// Draw a progress bar on stderr.
+    pub progress: bool,
+}
+
+/// Per-update means (over every minibatch step of the update), in the metrics' fixed order.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateMetrics {
+    /// `losses/policy`.
+    pub policy: f64,
+    /// `losses/value`.
+    pub value: f64,
+    /// `losses/entropy`.
+    pub entropy: f64,
+    /// `losses/approx_kl`.
+    pub approx_kl: f64,
+    /// `losses/clip_frac`.
+    pub clip_frac: f64,
+    /// `losses/byol`.
+    pub byol: f64,
+    /// `losses/grad_norm` (before clipping).
+    pub grad_norm: f64,
+    /// `charts/int_reward_mean` (normalized intrinsic reward per transition).
+    pub int_reward_mean: f64,
+    /// `charts/int_reward_std`.
+    pub int_reward_std: f64,
+    /// `charts/ext_reward_mean` (extrinsic reward per transition).
+    pub ext_reward_mean: f64,
+    /// `charts/env_steps_per_s` (rollout and update together).
+    pub env_steps_per_s: f64,
+    /// `charts/epochs` run before the target-KL stop.
+    pub epochs: f64,
+}
+
+impl UpdateMetrics {
+    fn columns(&self) -> [(&'static str, f64); 12] {
+        [
+            ("losses/policy", self.policy),
+            ("losses/value", self.value),
+            ("losses/entropy", self.entropy),
+            ("losses/approx_kl", self.approx_kl),
+            ("losses/clip_frac", self.clip_frac),
+            ("losses/byol", self.byol),
+            ("losses/grad_norm", self.grad_norm),
+            ("charts/int_reward_mean", self.int_reward_mean),
+            ("charts/int_reward_std", self.int_reward_std),
+            ("charts/ext_reward_mean", self.ext_reward_mean),
+            ("charts/env_steps_per_s", self.env_steps_per_s),
+            ("charts/epochs", self.epochs),
+        ]
+    }
+}
+
+/// What a finished (or stopped) run reports.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FinalEval {
+    /// Training episodes behind the agent.
+    pub episodes_trained: u64,
+    /// Environment steps behind the agent.
+    pub env_steps: u64,
+    /// Episodes evaluated.
+    pub episodes: u32,
+    /// Overall success rate.
+    pub success_rate: f64,
+    /// Overall mean steps-to-target (failures count 25).
+    pub mean_steps: f64,
+    /// Start cells per task.
+    pub starts_per_task: usize,
+    /// The evaluation per task.
+    pub per_task: Vec<crate::evaluate::TaskResult>,
+    /// Random-policy and known-target references of the same tasks.
+    pub references: References,
+}
+
+/// Counters and generator states saved with a checkpoint (the `state` section, JSON).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Progress {
+    episodes: u64,
+    env_steps: u64,
+    updates: u64,
+    wall_s: f64,
+    env_rng: [u64; 4],
+    action_rng: [u64; 4],
+    shuffle_rng: [u64; 4],
+    normalizer: [f64; 3],
+    normalizer_count: u64,
+    last: UpdateMetrics,
+    latest_success: Option<f64>,
+    rows: Vec<MetricsRow>,
+}
+
+/// The learner: online agent (autodiff), EMA target encoder, optimizer.
+struct Learner {
+    agent: Agent,
+    target: Encoder,
+    optim: ModuleOptimizer,
+}
+
+fn fresh_learner(arch: &ModelArch, cfg: &TrainConfig, device: &Device) -> Learner {
+    device.seed(cfg.seed);
+    let agent = init_agent(arch, device);
+    let target = ema_copy(
+        EncoderConfig::from_arch(&arch.encoder, arch.obs_size).init(device),
+        &agent.encoder,
+    );
+    let optim = AdamWConfig::new()
+        .with_weight_decay(cfg.weight_decay as f32)
+        .init();
+    Learner {
+        agent,
+        target,
+        optim,
+    }
+}
+
+/// The context vectors of a round, one row per slot (`[num_envs, context_dim]`), or `None`.
+///
+/// CONTEXT HOOK for the next issue: `cawm` (the DINO encoder's pooled feature of each slot's
+/// `o_0`), `oracle` (a learned embedding of `tasks[i]`), `noise` (fresh Gaussian noise per
+/// episode). The `byol` variant has no context input.
+fn round_context(variant: Variant, _tasks: &[TaskId]) -> Option<Vec<f32>> {
+    match variant {
+        Variant::Byol => None,
+        // Refused before any work by `check_supported`.
+        Variant::Cawm | Variant::Oracle | Variant::Noise => None,
+    }
+}
+
+fn check_supported(variant: Variant) -> Result<(), TrainError> {
+    if variant == Variant::Byol {
+        Ok(())
+    } else {
+        Err(TrainError::Usage(format!(
+            "variant {}: the context module is not implemented yet; only `byol` trains",
+            variant.name()
+        )))
+    }
+}
+
+/// Run (or resume) a training run; logs go to `log`. Returns the final evaluation, or `None`
+/// when stopped early by `stop_after_episodes`.
+pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEval>, TrainError> {
+    // --- 1. setup: everything checked before any work -----------------------------------------
+    let cfg = &opts.config;
+    let task_set = TaskSet::load(&cfg.manifest)
+        .map_err(|e| TrainError::Assets(format!("{}: {e}", cfg.manifest.display())))?;
+    cfg.validate(task_set.len())?;
+    let variant = cfg.variant()?;
+    check_supported(variant)?;
+    let arch = ModelArch::new(cfg.preset()?, variant);
+    let run = RunDir::open(&opts.out, opts.resume)?;
+    if opts.resume {
+        let saved = std::fs::read_to_string(run.config_path())
+            .map_err(|e| TrainError::Usage(format!("{}: {e}", run.config_path().display())))?;
+        let saved = TrainConfig::from_toml(&saved)
+            .map_err(|e| TrainError::Usage(format!("{}: {e}", run.config_path().display())))?;
+        if &saved != cfg {
+            return Err(TrainError::Usage(format!(
+                "{}: differs from the config given to resume with",
+                run.config_path().display()
+            )));
+        }
+    } else {
+        write_atomic(&run.config_path(), cfg.to_toml().as_bytes())?;
+    }
+    let _ = writeln!(log, "# cawm-train: resolved config\n{}", cfg.to_toml());
+
+    let tasks = task_set.tasks();
+    let active = cfg.active_tasks(tasks.len());
+    let references = References::compute(&tasks, &active, cfg.reference_episodes, cfg.eval_seed);
+    let _ = writeln!(
+        log,
+        "references on tasks {active:?}: random policy {:.3} success, {:.2} steps; known target {:.2} steps",
+        references.random_success_rate, references.random_mean_steps, references.optimal_mean_steps
+    );
+
+    let device = Device::default().autodiff();
+    let plain = Device::default();
+    let mut learner = fresh_learner(&arch, cfg, &device);
+    let mut p = Progress {
+        episodes: 0,
+        env_steps: 0,
+        updates: 0,
+        wall_s: 0.0,
+        env_rng: Rng::stream(cfg.seed, 1).state(),
+        action_rng: Rng::stream(cfg.seed, 2).state(),
+        shuffle_rng: Rng::stream(cfg.seed, 3).state(),
+        normalizer: [0.0; 3],
+        normalizer_count: 0,
+        last: UpdateMetrics::default(),
+        latest_success: None,
+        rows: Vec::new(),
+    };
+    if opts.resume {
+        if let Some((episodes, path, payload)) = run.latest_checkpoint()? {
+            let (l, restored) = load_checkpoint(&path, &payload, &arch, cfg, &device)?;
+            learner = l;
+            p = restored;
+            let _ = writeln!(log, "resumed from {} ({episodes} episodes)", path.display());
+        } else {
+            let _ = writeln!(log, "no checkpoint yet: starting from the beginning");
+        }
+    }
+    let mut normalizer = IntrinsicRewardNormalizer::new(cfg.reward_norm_ema.min(0.999_999), 1e-8);
+    normalizer.mean = p.normalizer[0];
+    normalizer.mean_sq = p.normalizer[1];
+    normalizer.norm_mean = p.normalizer[2];
+    normalizer.count = p.normalizer_count;
+    let mut env = VecEnv::new(
+        &tasks,
+        &active,
+        cfg.num_envs,
+        cfg.envs_per_task,
+        Rng::from_state(p.env_rng),
+    )?;
+    let mut action_rng = Rng::from_state(p.action_rng);
+    let mut shuffle_rng = Rng::from_state(p.shuffle_rng);
+
+    let bar = progress_bar(opts.progress, cfg.total_episodes, p.episodes);
+    let coefs = PpoCoefs {
+        clip_coef: cfg.clip_coef as f32,
+        vf_coef: cfg.vf_coef as f32,
+        ent_coef: cfg.ent_coef as f32,
+        clip_vloss: cfg.clip_vloss,
+        norm_adv: cfg.norm_adv,
+    };
+
+    // --- the loop: one PPO update per iteration ----------------------------------------------
+    while p.episodes < cfg.total_episodes {
+        let started = Instant::now();
+        let before = p.episodes;
+
+        // --- 2. rollouts with the inference copy --------------------------------------------
+        let rollout_agent = learner.agent.valid();
+        let remaining = (cfg.total_episodes - p.episodes).div_ceil(cfg.num_envs as u64);
+        let rounds = (cfg.rounds_per_update as u64).min(remaining) as usize;
+        let mut records: Vec<EpisodeRecord> = Vec::with_capacity(rounds * cfg.num_envs);
+        for _ in 0..rounds {
+            let context = round_context(variant, env.tasks());
+            let model = RolloutModel {
+                agent: &rollout_agent,
+                device: &plain,
+                context: context.as_deref(),
+            };
+            records.extend(collect_round(&mut env, &model, &mut action_rng)?);
+        }
+        let steps: usize = records.iter().map(EpisodeRecord::len).sum();
+
+        // --- 3. intrinsic reward, total reward, GAE -------------------------------------------
+        let target_z = target_embeddings(&learner.target.valid(), &records, &plain);
+        let mut r_int = intrinsic_of(&rollout_agent, &records, &target_z, &arch, &plain);
+        let flat: Vec<f32> = r_int.iter().flatten().copied().collect();
+        let mut normalized = flat.clone();
+        normalizer.normalize(&mut normalized);
+        let mut at = 0;
+        for r in &mut r_int {
+            let n = r.len();
+            r.copy_from_slice(&normalized[at..at + n]);
+            at += n;
+        }
+        let (int_mean, int_std) = mean_std(&normalized);
+        let ext_mean = records.iter().flat_map(|r| &r.rewards).sum::<f32>() as f64 / steps as f64;
+        let (advantages, returns) = advantages_of(&records, &r_int, cfg);
+
+        // --- 4. PPO + BYOL update over minibatches of whole sequences ------------------------
+        let num_obs: Vec<usize> = records.iter().map(EpisodeRecord::num_obs).collect();
+        let mut seqs = sequences(&num_obs, cfg.seq_len);
+        let per_mb = (cfg.minibatch_steps / cfg.seq_len).max(1);
+        let extra = EpisodeTargets {
+            advantages: &advantages,
+            returns: &returns,
+            target_z: &target_z,
+            feature_dim: arch.feature_dim(),
+            horizon: arch.horizon,
+        };
+        let mut sums = UpdateMetrics::default();
+        let mut minibatches = 0usize;
+        let mut epochs = 0usize;
+        for _ in 0..cfg.update_epochs {
+            shuffle(&mut seqs, &mut shuffle_rng);
+            let mut last_kl = 0.0;
+            for chunk in seqs.chunks(per_mb) {
+                let batch = build_batch(&records, &extra, chunk, cfg.seq_len);
+                let m;
+                (learner, m) = train_step(learner, &batch, &arch, cfg, &coefs, &device);
+                last_kl = m.approx_kl;
+                add(&mut sums, &m);
+                minibatches += 1;
+            }
+            epochs += 1;
+            if cfg.target_kl > 0.0 && last_kl > cfg.target_kl {
+                break;
+            }
+        }
+        let k = minibatches.max(1) as f64;
+        let elapsed = started.elapsed().as_secs_f64();
+        p.last = UpdateMetrics {
+            policy: sums.policy / k,
+            value: sums.value / k,
+            entropy: sums.entropy / k,
+            approx_kl: sums.approx_kl / k,
+            clip_frac: sums.clip_frac / k,
+            byol: sums.byol / k,
+            grad_norm: sums.grad_norm / k,
+            int_reward_mean: int_mean,
+            int_reward_std: int_std,
+            ext_reward_mean: ext_mean,
+            env_steps_per_s: steps as f64 / elapsed.max(1e-9),
+            epochs: epochs as f64,
+        };
+        p.episodes += records.len() as u64;
+        p.env_steps += steps as u64;
+        p.updates += 1;
+
+        // --- 5. evaluation, metrics, curve; checkpoint ----------------------------------------
+        if p.episodes / cfg.eval_every_episodes > before / cfg.eval_every_episodes {
+            let report = evaluate_agent(
+                &learner.agent.valid(),
+                &tasks,
+                &active,
+                cfg.eval_starts_per_task,
+                cfg,
+                p.episodes,
+                &plain,
+            );
+            p.latest_success = Some(report.success_rate);
+            p.wall_s += started.elapsed().as_secs_f64();
+            p.rows.push(metrics_row(&p, &report));
+            write_metrics_csv(&run.metrics_path(), &p.rows)?;
+            draw_curve(&run, &p.rows, &references, cfg)?;
+        } else {
+            p.wall_s += started.elapsed().as_secs_f64();
+        }
+        let done = p.episodes >= cfg.total_episodes;
+        if done
+            || p.episodes / cfg.checkpoint_every_episodes > before / cfg.checkpoint_every_episodes
+        {
+            p.env_rng = env.rng().state();
+            p.action_rng = action_rng.state();
+            p.shuffle_rng = shuffle_rng.state();
+            p.normalizer = [normalizer.mean, normalizer.mean_sq, normalizer.norm_mean];
+            p.normalizer_count = normalizer.count;
+            let payload = save_payload(&learner, &p)?;
+            run.save_checkpoint(p.episodes, &payload, cfg.keep_checkpoints)?;
+        }
+        bar.set_position(p.episodes);
+        if let Some(s) = p.latest_success {
+            bar.set_message(format!("success {s:.2}"));
+        }
+        if opts.stop_after_episodes.is_some_and(|n| p.episodes >= n) && !done {
+            bar.abandon();
+            return Ok(None);
+        }
+    }
+    bar.finish();
+
+    // --- 6. the final evaluation ---------------------------------------------------------------
+    let report = evaluate_agent(
+        &learner.agent.valid(),
+        &tasks,
+        &active,
+        cfg.final_eval_starts_per_task,
+        cfg,
+        u64::MAX,
+        &plain,
+    );
+    let fin = FinalEval {
+        episodes_trained: p.episodes,
+        env_steps: p.env_steps,
+        episodes: report.episodes,
+        success_rate: report.success_rate,
+        mean_steps: report.mean_steps,
+        starts_per_task: cfg.final_eval_starts_per_task,
+        per_task: report.per_task,
+        references,
+    };
+    let json = serde_json::to_string_pretty(&fin).expect("a FinalEval serializes");
+    write_atomic(&run.final_eval_path(), json.as_bytes())?;
+    let _ = writeln!(
+        log,
+        "final evaluation ({} episodes): success {:.3}, mean steps {:.2} (random {:.3} / {:.2}, known target {:.2} steps); {:.0} s",
+        fin.episodes,
+        fin.success_rate,
+        fin.mean_steps,
+        fin.references.random_success_rate,
+        fin.references.random_mean_steps,
+        fin.references.optimal_mean_steps,
+        p.wall_s
+    );
+    Ok(Some(fin))
+}
+
+/// One minibatch: forward with gradients, PPO + BYOL loss, global-norm clip, AdamW, EMA.
+fn train_step(
+    mut l: Learner,
+    b: &crate::rollout::SeqBatch,
+    arch: &ModelArch,
+    cfg: &TrainConfig,
+    coefs: &PpoCoefs,
+    device: &Device,
+) -> (Learner, UpdateMetrics) {
+    let (nb, t) = (b.batch, b.seq_len);
+    let (h, f, k) = (arch.lstm.hidden, arch.feature_dim(), arch.horizon);
+    let f1 = |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [nb * t]), device);
+    let f2 = |v: &[f32], d1| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [nb, d1]), device);
+    let i2 = |v: &[i64]| Tensor::<2, Int>::from_data(TensorData::new(v.to_vec(), [nb, t]), device);
+    let obs = Tensor::<5>::from_data(TensorData::new(b.obs.clone(), [nb, t, 3, 84, 84]), device);
+    let state = LstmState {
+        h: f2(&b.h0, h),
+        c: f2(&b.c0, h),
+    };
+    let context = None; // CONTEXT HOOK: [nb, t, context_dim] for the context variants.
+    let actions = i2(&b.actions);
+    let (out, _) = l.agent.forward(
+        obs,
+        i2(&b.prev_actions),
+        f2(&b.episode_start, t),
+        context,
+        Some(state),
+    );
+    let ppo = ppo_loss(
+        PpoBatch {
+            logits: out.logits.clone().reshape([nb * t, NUM_ACTIONS]),
+            values: out.values.clone().reshape([nb * t]),
+            actions: actions.clone().reshape([nb * t]),
+            old_logprobs: f1(&b.old_logprobs),
+            old_values: f1(&b.old_values),
+            advantages: f1(&b.advantages),
+            returns: f1(&b.returns),
+            mask: Some(f1(&b.ppo_mask)),
+        },
+        coefs,
+    );
+    let preds = l.agent.predict(&out.belief, actions);
+    let z = Tensor::<3>::from_data(TensorData::new(b.target_z.clone(), [nb, t, f]), device);
+    let mask = Tensor::<3>::from_data(TensorData::new(b.wm_mask.clone(), [nb, t, k]), device);
+    let byol = byol_loss(normalized_l2(preds, open_loop_targets(z, k)), mask);
+    let loss = ppo.loss.clone() + byol.clone().mul_scalar(cfg.wm_coef);
+    let grads = GradientsParams::from_grads(loss.backward(), &l.agent);
+    let (grads, norm) = if cfg.max_grad_norm > 0.0 {
+        clip_grad_norm(&l.agent, grads, cfg.max_grad_norm as f32)
+    } else {
+        let n = global_grad_norm(&l.agent, &grads);
+        (grads, n)
+    };
+    l.agent = l.optim.step(cfg.learning_rate, l.agent, grads);
+    l.target = ema_update(l.target, &l.agent.encoder, cfg.target_ema);
+    let s = |x: Tensor<1>| x.into_scalar::<f32>() as f64;
+    let m = UpdateMetrics {
+        policy: s(ppo.policy_loss),
+        value: s(ppo.value_loss),
+        entropy: s(ppo.entropy),
+        approx_kl: s(ppo.approx_kl),
+        clip_frac: s(ppo.clip_frac),
+        byol: s(byol),
+        grad_norm: norm as f64,
+        ..UpdateMetrics::default()
+    };
+    (l, m)
+}
+
+fn add(sum: &mut UpdateMetrics, m: &UpdateMetrics) {
+    sum.policy += m.policy;
+    sum.value += m.value;
+    sum.entropy += m.entropy;
+    sum.approx_kl += m.approx_kl;
+    sum.clip_frac += m.clip_frac;
+    sum.byol += m.byol;
+    sum.grad_norm += m.grad_norm;
+}
+
+fn mean_std(x: &[f32]) -> (f64, f64) {
+    if x.is_empty() {
+        return (0.0, 0.0);
+    }
+    let n = x.len() as f64;
+    let mean = x.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let var = x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
+/// Fisher-Yates with the core Rng (deterministic, checkpointed).
+fn shuffle<T>(v: &mut [T], rng: &mut Rng) {
+    for i in (1..v.len()).rev() {
+        let j = rng.below(i as u32 + 1) as usize;
+        v.swap(i, j);
+    }
+}
+
+/// EMA-target embeddings of every observation of every episode, `(L + 1) * F` each.
+fn target_embeddings(
+    target: &Encoder,
+    records: &[EpisodeRecord],
+    device: &Device,
+) -> Vec<Vec<f32>> {
+    let total: usize = records.iter().map(EpisodeRecord::num_obs).sum();
+    let mut all = Vec::with_capacity(total * OBS_LEN);
+    for r in records {
+        all.extend_from_slice(&r.obs);
+    }
+    let mut out: Vec<Vec<f32>> = Vec::with_capacity(records.len());
+    let mut z = Vec::new();
+    // Encode in pieces to bound memory.
+    for piece in all.chunks(256 * OBS_LEN) {
+        let n = piece.len() / OBS_LEN;
+        let mut chw = vec![0.0f32; piece.len()];
+        hwc_to_chw_f32(piece, &mut chw).expect("whole observations");
+        let x = Tensor::<5>::from_data(TensorData::new(chw, [n, 1, 3, 84, 84]), device);
+        z.extend(to_vec(encode_with(target, x)));
+    }
+    let f = z.len() / total.max(1);
+    let mut at = 0;
+    for r in records {
+        let n = r.num_obs() * f;
+        out.push(z[at..at + n].to_vec());
+        at += n;
+    }
+    out
+}
+
+/// Raw intrinsic reward of every transition (BYOL-Explore: the summed losses of the open-loop
+/// predictions of `o_{j+1}`), from the beliefs the rollout recorded; `L` per episode.
+fn intrinsic_of(
+    agent: &Agent,
+    records: &[EpisodeRecord],
+    target_z: &[Vec<f32>],
+    arch: &ModelArch,
+    device: &Device,
+) -> Vec<Vec<f32>> {
+    let (e, hd, f, k) = (
+        records.len(),
+        arch.lstm.hidden,
+        arch.feature_dim(),
+        arch.horizon,
+    );
+    let t = records
+        .iter()
+        .map(EpisodeRecord::num_obs)
+        .max()
+        .unwrap_or(1);
+    let mut h = vec![0.0f32; e * t * hd];
+    let mut c = vec![0.0f32; e * t * hd];
+    let mut z = vec![0.0f32; e * t * f];
+    let mut actions = vec![0i64; e * t];
+    let mut starts = vec![true; e * t];
+    for (i, r) in records.iter().enumerate() {
+        let n = r.num_obs();
+        h[i * t * hd..(i * t + n) * hd].copy_from_slice(&r.h);
+        c[i * t * hd..(i * t + n) * hd].copy_from_slice(&r.c);
+        z[i * t * f..(i * t + n) * f].copy_from_slice(&target_z[i]);
+        for (j, &a) in r.actions.iter().enumerate() {
+            actions[i * t + j] = a as i64;
+        }
+        starts[i * t + 1..i * t + n].fill(false);
+    }
+    let belief = LstmSequence {
+        h: Tensor::<3>::from_data(TensorData::new(h, [e, t, hd]), device),
+        c: Tensor::<3>::from_data(TensorData::new(c, [e, t, hd]), device),
+    };
+    let a = Tensor::<2, Int>::from_data(TensorData::new(actions, [e, t]), device);
+    let preds = agent.predict(&belief, a);
+    let zt = Tensor::<3>::from_data(TensorData::new(z, [e, t, f]), device);
+    let losses = to_vec(normalized_l2(preds, open_loop_targets(zt, k)));
+    let mask = open_loop_valid_mask(&starts, e, t, k);
+    let r = intrinsic_rewards(&losses, &mask, e, t, k);
+    records
+        .iter()
+        .enumerate()
+        .map(|(i, rec)| r[i * t..i * t + rec.len()].to_vec())
+        .collect()
+}
+
+/// GAE per episode over the time-major padded layout; returns advantages and returns (`L` each).
+fn advantages_of(
+    records: &[EpisodeRecord],
+    r_int: &[Vec<f32>],
+    cfg: &TrainConfig,
+) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
+    let n = records.len();
+    let t_max = records.iter().map(EpisodeRecord::len).max().unwrap_or(0);
+    let len = t_max * n;
+    let mut rewards = vec![0.0f32; len];
+    let mut values = vec![0.0f32; len];
+    let mut terminated = vec![true; len]; // padding: self-contained zero steps
+    let mut truncated = vec![false; len];
+    let mut trunc_values = vec![0.0f32; len];
+    for (e, r) in records.iter().enumerate() {
+        let l = r.len();
+        for (t, (&r_ext, &r_in)) in r.rewards.iter().zip(&r_int[e]).enumerate() {
+            let i = t * n + e;
+            rewards[i] = r_ext + (cfg.intrinsic_coef as f32) * r_in;
+            values[i] = r.values[t];
+            terminated[i] = t + 1 == l && r.terminated;
+            truncated[i] = t + 1 == l && r.truncated;
+        }
+        trunc_values[(l - 1) * n + e] = r.values[l];
+    }
+    let mut adv = vec![0.0f32; len];
+    let mut ret = vec![0.0f32; len];
+    let last = vec![0.0f32; n];
+    let input = GaeInput {
+        num_envs: n,
+        rewards: &rewards,
+        values: &values,
+        terminated: &terminated,
+        truncated: &truncated,
+        truncation_values: &trunc_values,
+        last_values: &last,
+    };
+    gae(
+        &input,
+        cfg.gamma as f32,
+        cfg.gae_lambda as f32,
+        &mut adv,
+        &mut ret,
+    );
+    let pick = |v: &[f32]| -> Vec<Vec<f32>> {
+        records
+            .iter()
+            .enumerate()
+            .map(|(e, r)| (0..r.len()).map(|t| v[t * n + e]).collect())
+            .collect()
+    };
+    (pick(&adv), pick(&ret))
+}
+
+/// The agent as an evaluation [`Policy`]: one batched forward per step for every slot, the
+/// LSTM state carried per slot, actions sampled from a seeded Rng or argmax.
+pub struct AgentPolicy<'a> {
+    agent: &'a Agent,
+    device: &'a Device,
+    sample: bool,
+    rng: Rng,
+    state: Option<LstmState>,
+    prev: Vec<i64>,
+    start: Vec<f32>,
+}
+
+impl<'a> AgentPolicy<'a> {
+    /// A policy over `agent` (inference copy on `device`).
+    pub fn new(agent: &'a Agent, device: &'a Device, sample: bool, rng: Rng) -> Self {
+        AgentPolicy {
+            agent,
+            device,
+            sample,
+            rng,
+            state: None,
+            prev: Vec::new(),
+            start: Vec::new(),
+        }
+    }
+}
+
+impl Policy for AgentPolicy<'_> {
+    fn begin(&mut self, obs: &[u8], _tasks: &[TaskId]) {
+        let n = obs.len() / OBS_LEN;
+        self.state = None;
+        self.prev = vec![START_TOKEN as i64; n];
+        self.start = vec![1.0; n];
+    }
+
+    fn act(&mut self, obs: &[u8], active: &[bool], actions: &mut [u32]) {
+        let model = RolloutModel {
+            agent: self.agent,
+            device: self.device,
+            context: None, // CONTEXT HOOK (evaluation)
+        };
+        let (logits, _, state) =
+            step_batch(&model, obs, &self.prev, &self.start, self.state.take())
+                .expect("evaluation buffers have whole observations");
+        self.state = Some(state);
+        self.start.fill(0.0);
+        for (i, a) in actions.iter_mut().enumerate() {
+            if !active[i] {
+                continue;
+            }
+            let l = &logits[i * NUM_ACTIONS..(i + 1) * NUM_ACTIONS];
+            *a = if self.sample {
+                sample_action(l, &mut self.rng).0
+            } else {
+                argmax(l)
+            };
+            self.prev[i] = *a as i64;
+        }
+    }
+}
+
+fn evaluate_agent(
+    agent: &Agent,
+    tasks: &[Task<'_>],
+    ids: &[TaskId],
+    starts: usize,
+    cfg: &TrainConfig,
+    salt: u64,
+    device: &Device,
+) -> EvalReport {
+    let rng = Rng::stream(cfg.eval_seed ^ 0x5eed, salt);
+    let mut policy = AgentPolicy::new(agent, device, cfg.eval_sample, rng);
+    evaluate(tasks, ids, starts, cfg.eval_seed, &mut policy)
+}
+
+fn metrics_row(p: &Progress, r: &EvalReport) -> MetricsRow {
+    let mut row: MetricsRow = vec![
+        ("episode".into(), p.episodes as f64),
+        ("env_steps".into(), p.env_steps as f64),
+        ("wall_s".into(), p.wall_s),
+        ("eval/success_rate".into(), r.success_rate),
+        ("eval/mean_steps".into(), r.mean_steps),
+    ];
+    for t in &r.per_task {
+        row.push((format!("eval/task{}_success", t.task), t.success_rate));
+        row.push((format!("eval/task{}_steps", t.task), t.mean_steps));
+    }
+    row.extend(p.last.columns().iter().map(|&(k, v)| (k.to_string(), v)));
+    row
+}
+
+fn draw_curve(
+    run: &RunDir,
+    rows: &[MetricsRow],
+    refs: &References,
+    cfg: &TrainConfig,
+) -> Result<(), TrainError> {
+    let points: Vec<(f64, f64, f64)> = rows.iter().map(|r| (r[0].1, r[3].1, r[4].1)).collect();
+    let title = format!("{} / {} / seed {}", cfg.preset, cfg.variant, cfg.seed);
+    crate::plot::learning_curve(
+        &run.curve_path(),
+        &title,
+        &points,
+        (refs.random_success_rate, refs.random_mean_steps),
+        refs.optimal_mean_steps,
+    )?;
+    Ok(())
+}
+
+fn progress_bar(show: bool, total: u64, at: u64) -> indicatif::ProgressBar {
+    if !show {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} episodes, ETA {eta} {msg}",
+        )
+        .expect("a valid template")
+        .progress_chars("=> "),
+    );
+    bar.set_position(at);
+    bar
+}
+
+fn record_bytes<M: Module>(m: &M) -> Result<Vec<u8>, TrainError> {
+    let bytes = m
+        .clone()
+        .into_record()
+        .into_bytes()
+        .map_err(|e| TrainError::Usage(format!("cannot serialize a module: {e:?}")))?;
+    Ok(bytes.to_vec())
+}
+
+fn save_payload(l: &Learner, p: &Progress) -> Result<Vec<u8>, TrainError> {
+    let agent = record_bytes(&l.agent)?;
+    let target = record_bytes(&l.target)?;
+    let optim = l
+        .optim
+        .into_bytes()
+        .map_err(|e| TrainError::Usage(format!("cannot serialize the optimizer: {e:?}")))?
+        .to_vec();
+    let state = serde_json::to_vec(p).expect("progress serializes");
+    Ok(encode_sections(&[
+        ("agent", &agent),
+        ("target", &target),
+        ("optim", &optim),
+        ("state", &state),
+    ]))
+}
+
+fn load_checkpoint(
+    path: &std::path::Path,
+    payload: &[u8],
+    arch: &ModelArch,
+    cfg: &TrainConfig,
+    device: &Device,
+) -> Result<(Learner, Progress), TrainError> {
+    let bad = |reason: String| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let sections = decode_sections(path, payload)?;
+    let get = |name: &str| {
+        sections
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, d)| d.clone())
+            .ok_or_else(|| bad(format!("no `{name}` section")))
+    };
+    let record = |name: &str| -> Result<ModuleRecord, TrainError> {
+        ModuleRecord::from_bytes(Bytes::from_bytes_vec(get(name)?))
+            .map_err(|e| bad(format!("`{name}`: {e:?}")))
+    };
+    let fresh = fresh_learner(arch, cfg, device);
+    let agent = fresh
+        .agent
+        .try_load_record(record("agent")?)
+        .map_err(|e| bad(format!("agent: {e:?}")))?;
+    let target = fresh
+        .target
+        .try_load_record(record("target")?)
+        .map_err(|e| bad(format!("target encoder: {e:?}")))?;
+    let optim = fresh
+        .optim
+        .from_bytes(Bytes::from_bytes_vec(get("optim")?))
+        .map_err(|e| bad(format!("optimizer: {e:?}")))?;
+    let p: Progress =
+        serde_json::from_slice(&get("state")?).map_err(|e| bad(format!("state: {e}")))?;
+    Ok((
+        Learner {
+            agent,
+            target,
+            optim,
+        },
+        p,
+    ))
+}
+
+// --- the command line ------------------------------------------------------------------------
+
+/// Arguments of `cawm-train train`.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Network size preset: tiny, small or paper.
+    #[arg(long, default_value = "small")]
+    pub preset: String,
+    /// Variant: byol (cawm, oracle and noise come with the context module).
+    #[arg(long, default_value = "byol")]
+    pub variant: String,
+    /// Seed of everything random in the run.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// The run folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Train on these tasks only (comma-separated indices, e.g. `3` or `3,5`).
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Vec<u16>,
+    /// Training episodes of the whole run.
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// Continue the run in --out from its latest checkpoint (with its config.toml).
+    #[arg(long)]
+    pub resume: bool,
+    /// A TOML file of config fields (applied over the preset's defaults).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// `key=value` config overrides (TOML values), applied last.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Stop after this many training episodes as if killed (for testing --resume).
+    #[arg(long, hide = true)]
+    pub stop_after: Option<u64>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Resolve the config of `args`: the preset's defaults, then --config, then the flags, then
+/// --set; on --resume the run folder's config.toml, and config flags are refused.
+pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig, TrainError> {
+    if args.resume {
+        if args.config.is_some()
+            || !args.set.is_empty()
+            || !args.tasks.is_empty()
+            || args.episodes.is_some()
+            || args.seed.is_some()
+        {
+            return Err(TrainError::Usage(
+                "--resume continues with the run's config.toml; do not pass --config, --set, --tasks, --episodes or --seed".into(),
+            ));
+        }
+        let path = args.out.join("config.toml");
+        let text = std::fs::read_to_string(&path)
+            .map_err(|_| TrainError::Run(RunError::NothingToResume(args.out.clone())))?;
+        return TrainConfig::from_toml(&text)
+            .map_err(|e| TrainError::Usage(format!("{}: {e}", path.display())));
+    }
+    let preset = cawm_core::model::Preset::from_name(&args.preset).ok_or_else(|| {
+        TrainError::Usage(format!(
+            "--preset {}: expected tiny, small or paper",
+            args.preset
+        ))
+    })?;
+    let variant = Variant::from_name(&args.variant).ok_or_else(|| {
+        TrainError::Usage(format!(
+            "--variant {}: expected cawm, byol, oracle or noise",
+            args.variant
+        ))
+    })?;
+    let base = TrainConfig::new(preset, variant);
+    let mut table: toml::Table = toml::from_str(&base.to_toml()).expect("defaults parse");
+    if let Some(path) = &args.config {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| TrainError::Usage(format!("{}: {e}", path.display())))?;
+        let over: toml::Table = toml::from_str(&text)
+            .map_err(|e| TrainError::Usage(format!("{}: {e}", path.display())))?;
+        table.extend(over);
+    }
+    if let Some(seed) = args.seed {
+        table.insert("seed".into(), toml::Value::Integer(seed as i64));
+    }
+    if !args.tasks.is_empty() {
+        let v = args
+            .tasks
+            .iter()
+            .map(|&t| toml::Value::Integer(t as i64))
+            .collect();
+        table.insert("tasks".into(), toml::Value::Array(v));
+    }
+    if let Some(n) = args.episodes {
+        table.insert("total_episodes".into(), toml::Value::Integer(n as i64));
+    }
+    for kv in &args.set {
+        let (k, v) = kv
+            .split_once('=')
+            .ok_or_else(|| TrainError::Usage(format!("--set {kv}: expected KEY=VALUE")))?;
+        let k = k.trim();
+        let parsed: toml::Table = toml::from_str(&format!("v = {v}"))
+            .or_else(|_| toml::from_str(&format!("v = {:?}", v)))
+            .map_err(|e| TrainError::Usage(format!("--set {kv}: {e}")))?;
+        if !table.contains_key(k) {
+            return Err(TrainError::Usage(format!(
+                "--set {kv}: no config field `{k}`"
+            )));
+        }
+        table.insert(k.to_string(), parsed["v"].clone());
+    }
+    let text = toml::to_string(&table).expect("a table serializes");
+    TrainConfig::from_toml(&text).map_err(|e| TrainError::Usage(format!("config: {e}")))
+}
+
+/// `cawm-train train`: resolve the config, then [`train`].
+pub fn run(args: &TrainArgs, log: &mut dyn Write) -> Result<(), TrainError> {
+    let config = resolve_config(args)?;
+    let opts = TrainOptions {
+        config,
+        out: args.out.clone(),
+        resume: args.resume,
+        stop_after_episodes: args.stop_after,
+        progress: !args.quiet,
+    };
+    train(&opts, log)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cawm_core::model::Preset;
+
+    fn manifest() -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/tasks.toml")
+    }
+
+    /// A tiny run: 2 tasks, 2 updates of 16 episodes, evaluation and checkpoint after each.
+    fn tiny(out: PathBuf) -> TrainOptions {
+        let mut c = TrainConfig::new(Preset::Tiny, Variant::Byol);
+        c.manifest = manifest();
+        c.tasks = vec![3, 5];
+        c.total_episodes = 32;
+        c.num_envs = 8;
+        c.envs_per_task = 4;
+        c.rounds_per_update = 2;
+        c.update_epochs = 2;
+        c.minibatch_steps = 64;
+        c.eval_every_episodes = 16;
+        c.checkpoint_every_episodes = 16;
+        c.reference_episodes = 200;
+        c.seq_len = 16;
+        TrainOptions {
+            config: c,
+            out,
+            resume: false,
+            stop_after_episodes: None,
+            progress: false,
+        }
+    }
+
+    fn final_json(dir: &std::path::Path) -> serde_json::Value {
+        let text = std::fs::read_to_string(dir.join("final_eval.json")).unwrap();
+        serde_json::from_str(&text).unwrap()
+    }
+
+    #[test]
+    fn a_tiny_run_writes_the_run_folder_and_resumes_to_the_same_numbers() {
+        let d = tempfile::tempdir().unwrap();
+        let mut sink = Vec::new();
+        let whole = tiny(d.path().join("whole"));
+        let fin = train(&whole, &mut sink).unwrap().unwrap();
+        assert_eq!(fin.episodes_trained, 32);
+        assert_eq!(fin.episodes, 100);
+        for f in ["config.toml", "metrics.csv", "curve.png", "final_eval.json"] {
+            assert!(whole.out.join(f).is_file(), "{f}");
+        }
+        let csv = std::fs::read_to_string(whole.out.join("metrics.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 3, "{csv}");
+        assert!(csv.starts_with("episode,env_steps,wall_s,eval/success_rate"));
+        assert!(csv.lines().next().unwrap().contains("eval/task5_steps"));
+        assert!(csv.lines().next().unwrap().contains("losses/byol"));
+        let run = RunDir::open(&whole.out, true).unwrap();
+        assert_eq!(
+            run.checkpoints()
+                .unwrap()
+                .iter()
+                .map(|c| c.0)
+                .collect::<Vec<_>>(),
+            vec![16, 32]
+        );
+
+        // Interrupted after the first update (its checkpoint written), then resumed.
+        let mut part = tiny(d.path().join("part"));
+        part.stop_after_episodes = Some(16);
+        assert!(train(&part, &mut sink).unwrap().is_none());
+        assert!(!part.out.join("final_eval.json").exists());
+        part.stop_after_episodes = None;
+        part.resume = true;
+        train(&part, &mut sink).unwrap().unwrap();
+        assert_eq!(final_json(&part.out), final_json(&whole.out));
+        let a = std::fs::read_to_string(part.out.join("metrics.csv")).unwrap();
+        let strip = |s: &str| -> Vec<String> {
+            // wall_s and env_steps_per_s are timings; everything else must match.
+            s.lines()
+                .map(|l| {
+                    let mut c: Vec<&str> = l.split(',').collect();
+                    c[2] = "";
+                    let n = c.len();
+                    c[n - 2] = "";
+                    c.join(",")
+                })
+                .collect()
+        };
+        assert_eq!(strip(&a), strip(&csv));
+    }
+
+    #[test]
+    fn a_checkpoint_restores_identical_outputs_and_damage_is_refused() {
+        let d = tempfile::tempdir().unwrap();
+        let opts = tiny(d.path().join("r"));
+        let cfg = &opts.config;
+        let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
+        let device = Device::default().autodiff();
+        let mut l = fresh_learner(&arch, cfg, &device);
+        // Move the weights away from their initialization with one optimizer step.
+        let obs = Tensor::<5>::random(
+            [2, 3, 3, 84, 84],
+            burn::tensor::Distribution::Uniform(0.0, 1.0),
+            &device,
+        );
+        let prev = Tensor::<2, Int>::full([2, 3], START_TOKEN as i64, &device);
+        let starts = Tensor::<2>::ones([2, 3], &device);
+        let (out, _) = l
+            .agent
+            .forward(obs.clone(), prev.clone(), starts.clone(), None, None);
+        let grads = GradientsParams::from_grads(out.values.sum().backward(), &l.agent);
+        l.agent = l.optim.step(1e-2, l.agent, grads);
+        let p = Progress {
+            episodes: 8,
+            env_steps: 100,
+            updates: 1,
+            wall_s: 1.0,
+            env_rng: [1, 2, 3, 4],
+            action_rng: [5, 6, 7, 8],
+            shuffle_rng: [9, 10, 11, 12],
+            normalizer: [0.5, 0.25, 0.125],
+            normalizer_count: 3,
+            last: UpdateMetrics::default(),
+            latest_success: Some(0.5),
+            rows: vec![vec![("episode".into(), 8.0)]],
+        };
+        let run = RunDir::open(&opts.out, false).unwrap();
+        let payload = save_payload(&l, &p).unwrap();
+        run.save_checkpoint(8, &payload, 3).unwrap();
+        let (_, path, loaded) = run.latest_checkpoint().unwrap().unwrap();
+        let (l2, p2) = load_checkpoint(&path, &loaded, &arch, cfg, &device).unwrap();
+        assert_eq!(p2.env_rng, p.env_rng);
+        assert_eq!(p2.rows, p.rows);
+        let outputs = |a: &Agent| {
+            let (o, _) = a.valid().forward(
+                obs.clone().inner(),
+                prev.clone().inner(),
+                starts.clone().inner(),
+                None,
+                None,
+            );
+            (to_vec(o.logits), to_vec(o.values))
+        };
+        assert_eq!(outputs(&l.agent), outputs(&l2.agent));
+        let enc = |e: &Encoder| to_vec(encode_with(&e.valid(), obs.clone().inner()));
+        assert_eq!(enc(&l.target), enc(&l2.target));
+        // The optimizer state came back too: one more identical step gives identical weights.
+        let step = |mut l: Learner| {
+            let (out, _) = l
+                .agent
+                .forward(obs.clone(), prev.clone(), starts.clone(), None, None);
+            let grads = GradientsParams::from_grads(out.logits.sum().backward(), &l.agent);
+            l.agent = l.optim.step(1e-2, l.agent, grads);
+            l
+        };
+        let (l, l2) = (step(l), step(l2));
+        assert_eq!(outputs(&l.agent), outputs(&l2.agent));
+
+        // Flip one byte in the middle: the CRC refuses it, with an error rather than a panic.
+        let mut bytes = std::fs::read(&path).unwrap();
+        let mid = bytes.len() / 2;
+        bytes[mid] ^= 0xff;
+        std::fs::write(&path, &bytes).unwrap();
+        let err = run.latest_checkpoint().unwrap_err();
+        assert!(err.to_string().contains("corrupt checkpoint"), "{err}");
+        // And resuming the run from it reports the same error.
+        write_atomic(&run.config_path(), cfg.to_toml().as_bytes()).unwrap();
+        let mut resume = opts.clone();
+        resume.resume = true;
+        let err = train(&resume, &mut Vec::new()).unwrap_err();
+        assert!(
+            matches!(err, TrainError::Run(RunError::Corrupt { .. })),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn bad_configs_and_folders_are_refused_before_any_work() {
+        let d = tempfile::tempdir().unwrap();
+        let mut opts = tiny(d.path().join("r"));
+        opts.config.gamma = 2.0;
+        let err = train(&opts, &mut Vec::new()).unwrap_err();
+        assert!(err.to_string().contains("gamma"), "{err}");
+        assert!(!opts.out.exists(), "nothing written for a bad config");
+        let mut opts = tiny(d.path().join("r"));
+        opts.resume = true;
+        assert!(matches!(
+            train(&opts, &mut Vec::new()).unwrap_err(),
+            TrainError::Run(RunError::NothingToResume(_))
+        ));
+        let args = |set: &[&str]| TrainArgs {
+            preset: "tiny".into(),
+            variant: "byol".into(),
+            seed: Some(3),
+            out: d.path().join("x"),
+            tasks: vec![3],
+            episodes: Some(16),
+            resume: false,
+            config: None,
+            set: set.iter().map(|s| s.to_string()).collect(),
+            stop_after: None,
+            quiet: true,
+        };
+        let c = resolve_config(&args(&["gamma=0.9", "clip_vloss=false"])).unwrap();
+        assert_eq!(
+            (c.seed, c.tasks.clone(), c.total_episodes),
+            (3, vec![3], 16)
+        );
+        assert_eq!((c.gamma, c.clip_vloss), (0.9, false));
+        assert!(
+            resolve_config(&args(&["gama=0.9"]))
+                .unwrap_err()
+                .to_string()
+                .contains("gama")
+        );
+    }
+}
