@@ -8,7 +8,7 @@ use std::error::Error;
 use std::io::{self, Write};
 use std::process::ExitCode;
 
-use cawm_trainer::{render, scanpath};
+use cawm_trainer::{render, scanpath, train};
 use clap::{Parser, Subcommand};
 
 /// CaWM-rs: context-aware world models on the Multi-FoE gaze-search benchmark.
@@ -27,6 +27,8 @@ enum Command {
     Scanpath(scanpath::ScanpathArgs),
     /// Draw a task's scene with the grid, the target and a scanpath, as PNG.
     Render(render::RenderArgs),
+    /// Train an agent (BYOL-Explore world model + recurrent PPO) into a run folder.
+    Train(train::TrainArgs),
 }
 
 fn main() -> ExitCode {
@@ -39,6 +41,7 @@ fn main() -> ExitCode {
         }
         Command::Scanpath(args) => scanpath::scanpath_command(args, &mut out).map_err(Into::into),
         Command::Render(args) => render::run(args, &mut err).map_err(Into::into),
+        Command::Train(args) => train::run(args, &mut err).map_err(Into::into),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
