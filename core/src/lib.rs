@@ -1,6 +1,8 @@
 //! # cawm-core
 //!
-//! The Multi-FoE environment and (in later layers) the CaWM inference core, `#![no_std]`.
+//! The Multi-FoE environment and the CaWM inference core, `#![no_std]`: [`weights`] reads and
+//! checks a safetensors weight file without allocating, [`agent`] runs decisions on it in a
+//! caller-owned workspace.
 //!
 //! Everything here is deterministic and allocation-free on the decision path; the caller owns
 //! every buffer. The rules follow `DESIGN.md` ("Multi-FoE, exactly") to the letter, and this crate
@@ -29,9 +31,12 @@ extern crate alloc;
 #[cfg(feature = "std")]
 extern crate std;
 
+pub mod agent;
 pub mod env;
 pub mod model;
+pub(crate) mod nn;
 pub mod rng;
+pub mod weights;
 
 #[cfg(feature = "assets")]
 pub mod assets;

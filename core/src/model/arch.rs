@@ -222,6 +222,16 @@ impl ConvStack {
         ConvStack { layers, len }
     }
 
+    /// Number of layers (at least 1).
+    pub const fn num_layers(&self) -> usize {
+        self.len
+    }
+
+    /// Layer `i` (first applied is 0), for `const` code; `i` must be below [`Self::num_layers`].
+    pub const fn layer(&self, i: usize) -> ConvLayer {
+        self.layers[i]
+    }
+
     /// The layers, first applied first.
     pub fn layers(&self) -> &[ConvLayer] {
         &self.layers[..self.len]
@@ -602,6 +612,18 @@ impl TensorName {
             len: 0,
         }
         .push(name.as_bytes())
+    }
+
+    /// A name from any text, cut to at most [`MAX_NAME_LEN`] bytes at a character boundary:
+    /// for error messages about names read from a file, never panics.
+    pub fn truncated(name: &str) -> TensorName {
+        let mut end = name.len().min(MAX_NAME_LEN);
+        while !name.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut buf = [0; MAX_NAME_LEN];
+        buf[..end].copy_from_slice(&name.as_bytes()[..end]);
+        TensorName { buf, len: end }
     }
 
     fn push(mut self, bytes: &[u8]) -> TensorName {

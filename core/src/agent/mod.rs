@@ -1,0 +1,265 @@
+//! The agent: weights borrowed from a file, activations in a caller-owned workspace, one
+//! saccade decision per call, nothing allocated.
+//!
+//! ```text
+//! begin_episode(o_0)       h = c = 0, previous action = start token (context: see below)
+//! decide(o_t) -> a_t       encoder -> e(a_{t-1}) -> LSTM step -> actor logits -> argmax
+//! step(scene, cell) -> a_t the same, reading the glimpse at `cell` straight from the scene
+//! ```
+//!
+//! Variants with a context (`cawm`, `oracle`, `noise`) need `c_task` for each episode: context
+//! inference is not in the core yet ([`Agent::begin_episode`] returns
+//! [`Unsupported::ContextInference`] for them), so give it with
+//! [`Agent::begin_episode_with_context`]. The same weights, workspace length and inputs give
+//! bit-identical logits on every run, whatever the workspace held before.
+//!
+//! ```no_run
+//! use cawm_core::agent::{Agent, workspace_len};
+//! use cawm_core::env::{Cell, Scene};
+//! use cawm_core::weights::Weights;
+//! # fn run(file: &[u8], scene: Scene<'_>) -> Result<(), Box<dyn std::error::Error>> {
+//! let weights = Weights::from_bytes(file)?;
+//! let mut ws = vec![0.0f32; workspace_len(weights.arch())];
+//! let mut agent = Agent::new(weights, &mut ws)?;
+//! let mut cell = Cell::new(3, 4)?;
+//! agent.begin_episode_without_context()?;
+//! for _ in 0..25 {
+//!     cell = agent.step(&scene, cell)?.apply(cell);
+//! }
+//! # Ok(()) }
+//! ```
+
+mod error;
+mod policy;
+mod workspace;
+
+pub use error::AgentError;
+pub use workspace::workspace_len;
+
+use crate::env::{
+    Action, Cell, OBS_CHANNELS, OBS_SIZE, Observation, SCENE_HEIGHT, SCENE_WIDTH, Scene,
+};
+use crate::model::{EncoderArch, ModelArch, START_TOKEN};
+use crate::nn::conv::{Input, conv2d_relu};
+use crate::nn::linear::{linear, row};
+use crate::nn::lstm::lstm_cell;
+use crate::rng::Rng;
+use crate::weights::{Unsupported, Weights};
+use workspace::Layout;
+
+/// A CaWM agent running one episode at a time on borrowed weights and workspace.
+#[derive(Debug)]
+pub struct Agent<'w, 'ws> {
+    weights: Weights<'w>,
+    ws: &'ws mut [f32],
+    layout: Layout,
+    prev_action: usize,
+    context_ready: bool,
+}
+
+impl<'w, 'ws> Agent<'w, 'ws> {
+    /// An agent at an episode start. `workspace` needs at least
+    /// [`workspace_len`]`(weights.arch())` f32s (its contents do not matter).
+    pub fn new(weights: Weights<'w>, workspace: &'ws mut [f32]) -> Result<Self, AgentError> {
+        let arch = *weights.arch();
+        if let EncoderArch::ResNet18(_) = arch.encoder {
+            return Err(Unsupported::ResNetEncoder.into());
+        }
+        let layout = Layout::new(&arch);
+        if workspace.len() < layout.total {
+            return Err(AgentError::WorkspaceSize {
+                needed: layout.total,
+                got: workspace.len(),
+            });
+        }
+        let mut agent = Agent {
+            weights,
+            ws: &mut workspace[..layout.total],
+            layout,
+            prev_action: START_TOKEN,
+            context_ready: !arch.variant.has_context(),
+        };
+        agent.reset();
+        Ok(agent)
+    }
+
+    /// The architecture being run.
+    pub fn arch(&self) -> &ModelArch {
+        self.weights.arch()
+    }
+
+    /// The weights being run.
+    pub fn weights(&self) -> &Weights<'w> {
+        &self.weights
+    }
+
+    fn reset(&mut self) {
+        let l = self.layout;
+        self.ws[l.h..l.gates].fill(0.0);
+        self.prev_action = START_TOKEN;
+    }
+
+    /// Start an episode whose first observation is `first_obs`: zero LSTM state, start token.
+    /// Variants with a context would infer `c_task` from `first_obs` here; that is not in the
+    /// core yet, so they get [`Unsupported::ContextInference`] (use
+    /// [`Agent::begin_episode_with_context`]).
+    pub fn begin_episode(&mut self, first_obs: &Observation) -> Result<(), AgentError> {
+        let _ = first_obs;
+        self.begin_episode_without_context()
+    }
+
+    /// [`Agent::begin_episode`] for a variant without context (`byol`), which never looks at
+    /// the first observation before deciding on it.
+    pub fn begin_episode_without_context(&mut self) -> Result<(), AgentError> {
+        if self.arch().variant.has_context() {
+            return Err(Unsupported::ContextInference.into());
+        }
+        self.reset();
+        Ok(())
+    }
+
+    /// Start an episode with an explicit `c_task` (`context_dim` values; empty for `byol`).
+    pub fn begin_episode_with_context(&mut self, context: &[f32]) -> Result<(), AgentError> {
+        let arch = *self.arch();
+        if context.len() != arch.context_dim {
+            return Err(AgentError::ContextSize {
+                expected: arch.context_dim,
+                got: context.len(),
+            });
+        }
+        self.reset();
+        let at = self.layout.x + arch.feature_dim() + arch.action_embed_dim;
+        self.ws[at..at + context.len()].copy_from_slice(context);
+        self.context_ready = true;
+        Ok(())
+    }
+
+    /// Decide the next saccade from the current glimpse (argmax of the actor's logits).
+    pub fn decide(&mut self, obs: &Observation) -> Result<Action, AgentError> {
+        self.forward(&obs_input(obs))?;
+        Ok(self.choose(policy::argmax(self.logits())))
+    }
+
+    /// As [`Agent::decide`], drawing the action from the softmax of the logits with `rng`.
+    pub fn decide_sampled(
+        &mut self,
+        obs: &Observation,
+        rng: &mut Rng,
+    ) -> Result<Action, AgentError> {
+        self.forward(&obs_input(obs))?;
+        Ok(self.choose(policy::sample(self.logits(), rng)))
+    }
+
+    /// Foveate `scene` at the gaze `cell` and decide: the same action as [`Agent::decide`] on
+    /// `env::foveate(scene, cell)`, reading the glimpse's pixels in place.
+    pub fn step(&mut self, scene: &Scene<'_>, cell: Cell) -> Result<Action, AgentError> {
+        self.forward(&scene_input(scene, cell))?;
+        Ok(self.choose(policy::argmax(self.logits())))
+    }
+
+    /// [`Agent::step`] with a sampled action.
+    pub fn step_sampled(
+        &mut self,
+        scene: &Scene<'_>,
+        cell: Cell,
+        rng: &mut Rng,
+    ) -> Result<Action, AgentError> {
+        self.forward(&scene_input(scene, cell))?;
+        Ok(self.choose(policy::sample(self.logits(), rng)))
+    }
+
+    /// The actor's 81 logits of the last decision.
+    pub fn logits(&self) -> &[f32] {
+        &self.ws[self.layout.logits..self.layout.total]
+    }
+
+    /// The LSTM state `(h, c)` after the last decision.
+    pub fn state(&self) -> (&[f32], &[f32]) {
+        let l = self.layout;
+        (&self.ws[l.h..l.c], &self.ws[l.c..l.gates])
+    }
+
+    fn choose(&mut self, index: usize) -> Action {
+        self.prev_action = index;
+        // `index` < 81: the logits region has exactly `num_actions` (81) entries.
+        Action::new(index as u32).unwrap_or(Action::STAY)
+    }
+
+    /// One forward pass of the decision network into the workspace.
+    fn forward(&mut self, input: &Input<'_>) -> Result<(), AgentError> {
+        if !self.context_ready {
+            return Err(AgentError::ContextMissing);
+        }
+        let arch = *self.weights.arch();
+        let EncoderArch::Conv { convs, feature_dim } = arch.encoder else {
+            return Err(Unsupported::ResNetEncoder.into());
+        };
+        let l = self.layout;
+        let w = &self.weights;
+        let (even, rest) = self.ws.split_at_mut(l.odd);
+        let (odd, rest) = rest.split_at_mut(l.patches - l.odd);
+        let (patches, rest) = rest.split_at_mut(l.x - l.patches);
+        let (x, rest) = rest.split_at_mut(l.h - l.x);
+        let (h, rest) = rest.split_at_mut(l.c - l.h);
+        let (c, rest) = rest.split_at_mut(l.gates - l.c);
+        let (gates, logits) = rest.split_at_mut(l.logits - l.gates);
+
+        // Encoder: conv + ReLU layers, ping-ponging between the even and odd regions.
+        let mut side = arch.obs_size;
+        for (i, layer) in convs.layers().iter().enumerate() {
+            let t = &w.convs[i];
+            let out_len = layer.out_channels * layer.out_size(side) * layer.out_size(side);
+            if i == 0 {
+                conv2d_relu(layer, input, t.w, t.b, patches, &mut even[..out_len]);
+            } else if i % 2 == 1 {
+                let src = Input::Chw { data: even, side };
+                conv2d_relu(layer, &src, t.w, t.b, patches, &mut odd[..out_len]);
+            } else {
+                let src = Input::Chw { data: odd, side };
+                conv2d_relu(layer, &src, t.w, t.b, patches, &mut even[..out_len]);
+            }
+            side = layer.out_size(side);
+        }
+        let flat_len = convs.flat_dim(arch.obs_size);
+        // Flattened [C, H, W]: the last layer's output as stored.
+        let flat = if convs.num_layers() % 2 == 1 {
+            &even[..flat_len]
+        } else {
+            &odd[..flat_len]
+        };
+        let (z, rest) = x.split_at_mut(feature_dim);
+        linear(w.fc_w, w.fc_b, flat, z, true);
+        row(
+            w.embed,
+            self.prev_action,
+            &mut rest[..arch.action_embed_dim],
+        );
+        lstm_cell(w.w_ih, w.w_hh, w.lstm_b, x, h, c, gates);
+        linear(w.actor_w, w.actor_b, h, logits, false);
+        Ok(())
+    }
+}
+
+fn obs_input(obs: &Observation) -> Input<'_> {
+    Input::Hwc {
+        pixels: obs,
+        width: OBS_SIZE,
+        height: OBS_SIZE,
+        x0: 0,
+        y0: 0,
+        side: OBS_SIZE,
+    }
+}
+
+fn scene_input<'a>(scene: &Scene<'a>, cell: Cell) -> Input<'a> {
+    let (x0, y0) = cell.crop_origin();
+    debug_assert_eq!(OBS_CHANNELS, 3);
+    Input::Hwc {
+        pixels: scene.rgb(),
+        width: SCENE_WIDTH,
+        height: SCENE_HEIGHT,
+        x0,
+        y0,
+        side: OBS_SIZE,
+    }
+}

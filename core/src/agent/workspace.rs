@@ -1,0 +1,103 @@
+//! The workspace: every activation of a decision, in one caller-owned `[f32]`.
+//!
+//! Layout (f32 offsets, in this order): the outputs of even-numbered convolutions, of
+//! odd-numbered ones (they ping-pong), the im2col patches of one output row, the LSTM input
+//! `[z, e(a), c_task]`, `h`, `c`, the gates `[4 * hidden]` and the 81 logits.
+
+use crate::model::{EncoderArch, ModelArch};
+
+/// Offsets and lengths of the workspace regions for one architecture.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Layout {
+    pub(crate) even: usize,
+    pub(crate) odd: usize,
+    pub(crate) patches: usize,
+    pub(crate) x: usize,
+    pub(crate) h: usize,
+    pub(crate) c: usize,
+    pub(crate) gates: usize,
+    pub(crate) logits: usize,
+    pub(crate) total: usize,
+}
+
+const fn max(a: usize, b: usize) -> usize {
+    if a > b { a } else { b }
+}
+
+impl Layout {
+    /// The layout for `arch` (conv encoders; the ResNet-18 encoder gets empty encoder regions).
+    pub(crate) const fn new(arch: &ModelArch) -> Layout {
+        let (mut even, mut odd, mut patches) = (0, 0, 0);
+        if let EncoderArch::Conv { convs, .. } = arch.encoder {
+            let mut side = arch.obs_size;
+            let mut i = 0;
+            while i < convs.num_layers() {
+                let l = convs.layer(i);
+                let os = l.out_size(side);
+                let out = l.out_channels * os * os;
+                if i % 2 == 0 {
+                    even = max(even, out);
+                } else {
+                    odd = max(odd, out);
+                }
+                patches = max(patches, os * l.in_channels * l.kernel * l.kernel);
+                side = os;
+                i += 1;
+            }
+        }
+        let hidden = arch.lstm.hidden;
+        let odd_at = even;
+        let patches_at = odd_at + odd;
+        let x = patches_at + patches;
+        let h = x + arch.lstm.input_dim;
+        let c = h + hidden;
+        let gates = c + hidden;
+        let logits = gates + 4 * hidden;
+        Layout {
+            even: 0,
+            odd: odd_at,
+            patches: patches_at,
+            x,
+            h,
+            c,
+            gates,
+            logits,
+            total: logits + arch.num_actions,
+        }
+    }
+}
+
+/// Length in f32 of the workspace an [`Agent`](super::Agent) needs for `arch`, as a `const fn`
+/// so that firmware can size a `static` buffer:
+///
+/// ```
+/// use cawm_core::agent::workspace_len;
+/// use cawm_core::model::{ModelArch, Preset, Variant};
+///
+/// const TINY: ModelArch = ModelArch::new(Preset::Tiny, Variant::Byol);
+/// static WORKSPACE: [f32; workspace_len(&TINY)] = [0.0; workspace_len(&TINY)];
+/// assert_eq!(WORKSPACE.len(), workspace_len(&TINY));
+/// ```
+///
+/// For the `paper` preset (ResNet-18, not run by this core yet) it counts the LSTM and head
+/// regions only.
+pub const fn workspace_len(arch: &ModelArch) -> usize {
+    Layout::new(arch).total
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{Preset, Variant};
+
+    #[test]
+    fn small_workspace_holds_the_largest_activations() {
+        let l = Layout::new(&ModelArch::new(Preset::Small, Variant::Byol));
+        // conv0 out 32x20x20 and conv2 out 64x7x7 share the even region; conv1 64x9x9 is odd;
+        // the widest patch row is conv1's 9 x 32*4*4.
+        assert_eq!(l.odd, 12800);
+        assert_eq!(l.patches - l.odd, 5184);
+        assert_eq!(l.x - l.patches, 9 * 512);
+        assert_eq!(l.total - l.x, 384 + 256 + 256 + 1024 + 81);
+    }
+}

@@ -1,0 +1,111 @@
+//! Dot products of a stored weight row with f32 activations: the inner loop of every layer.
+
+use super::elem::Elem;
+
+/// Sum of `L` lanes in a fixed pairwise order (`L` a power of two).
+#[inline(always)]
+fn reduce<const L: usize>(mut acc: [f32; L]) -> f32 {
+    let mut width = L;
+    while width > 1 {
+        width /= 2;
+        for j in 0..width {
+            acc[j] += acc[j + width];
+        }
+    }
+    acc[0]
+}
+
+/// `N` dot products of one weight row `w` (`xs[n].len()` elements of `E`) with the rows `xs`,
+/// sharing each weight load: `L` lane accumulators per product over whole blocks of `L`
+/// elements, reduced pairwise, then the tail added in order. Every product gets the same
+/// arithmetic whatever `N` is, so grouping never changes a result.
+#[inline(always)]
+pub(crate) fn dotn<E: Elem, const L: usize, const N: usize>(w: &[u8], xs: [&[f32]; N]) -> [f32; N] {
+    let len = xs[0].len();
+    let w = &w[..len * E::SIZE];
+    let xs = xs.map(|x| &x[..len]);
+    let blocks = len / L;
+    let mut acc = [[0.0f32; L]; N];
+    for blk in 0..blocks {
+        let wb = &w[blk * L * E::SIZE..(blk + 1) * L * E::SIZE];
+        let mut wv = [0.0f32; L];
+        for (j, v) in wv.iter_mut().enumerate() {
+            *v = E::load(&wb[j * E::SIZE..]);
+        }
+        for n in 0..N {
+            let xb = &xs[n][blk * L..(blk + 1) * L];
+            for j in 0..L {
+                acc[n][j] += wv[j] * xb[j];
+            }
+        }
+    }
+    let mut out = acc.map(reduce);
+    for i in blocks * L..len {
+        let wi = E::load(&w[i * E::SIZE..]);
+        for n in 0..N {
+            out[n] += wi * xs[n][i];
+        }
+    }
+    out
+}
+
+/// One dot product, 16 lanes (the linear layers).
+#[inline(always)]
+pub(crate) fn dot<E: Elem>(w: &[u8], x: &[f32]) -> f32 {
+    dotn::<E, 16, 1>(w, [x])[0]
+}
+
+/// The scalar reference: one accumulator, in index order.
+#[cfg(test)]
+pub(crate) fn dot_ref<E: Elem>(w: &[u8], x: &[f32]) -> f32 {
+    let mut s = 0.0;
+    for (i, &xi) in x.iter().enumerate() {
+        s += E::load(&w[i * E::SIZE..]) * xi;
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::elem::{F16, F32};
+    use super::*;
+    use crate::rng::Rng;
+
+    extern crate std;
+    use std::vec::Vec;
+
+    fn close(a: f32, b: f32, scale: f32) -> bool {
+        (a - b).abs() <= 1e-5 * scale.max(1e-6)
+    }
+
+    #[test]
+    fn vector_dots_match_the_scalar_reference_for_every_length_and_group() {
+        let mut rng = Rng::seed(3);
+        for len in [0usize, 1, 7, 8, 15, 16, 17, 63, 192, 577] {
+            let x: Vec<Vec<f32>> = (0..4)
+                .map(|_| (0..len).map(|_| rng.next_f32() * 2.0 - 1.0).collect())
+                .collect();
+            let w32: Vec<f32> = (0..len).map(|_| rng.next_f32() - 0.5).collect();
+            let b32: Vec<u8> = w32.iter().flat_map(|v| v.to_le_bytes()).collect();
+            let b16: Vec<u8> = w32
+                .iter()
+                .flat_map(|&v| half::f16::from_f32(v).to_bits().to_le_bytes())
+                .collect();
+            let scale = |n: usize| -> f32 { (0..len).map(|i| (w32[i] * x[n][i]).abs()).sum() };
+            let r32 = dot_ref::<F32>(&b32, &x[0]);
+            let r16 = dot_ref::<F16>(&b16, &x[0]);
+            assert!(close(dot::<F32>(&b32, &x[0]), r32, scale(0)), "len {len}");
+            assert!(close(dot::<F16>(&b16, &x[0]), r16, scale(0)), "len {len}");
+            let four = dotn::<F32, 8, 4>(&b32, [&x[0], &x[1], &x[2], &x[3]]);
+            for n in 0..4 {
+                let one = dotn::<F32, 8, 1>(&b32, [&x[n]])[0];
+                assert_eq!(
+                    four[n].to_bits(),
+                    one.to_bits(),
+                    "grouping changed a result"
+                );
+                assert!(close(one, dot_ref::<F32>(&b32, &x[n]), scale(n)));
+            }
+        }
+    }
+}

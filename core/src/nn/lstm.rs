@@ -1,0 +1,43 @@
+//! The fused LSTM cell, gates in the order i, f, g, o (see `model::arch`).
+
+use super::activation::{sigmoid, tanh};
+use super::dot::dot;
+use super::elem::Elem;
+use super::with_elem;
+use crate::weights::Tensor;
+
+/// One step in place: `gates = W_ih x + W_hh h + b` (`[4 * hidden]`, blocks `[i | f | g | o]`),
+/// `c = sigmoid(f) * c + sigmoid(i) * tanh(g)`, `h = sigmoid(o) * tanh(c)`.
+///
+/// # Shapes
+///
+/// `w_ih` `[4H, x.len()]`, `w_hh` `[4H, H]`, `b` `[4H]`, `h` and `c` `[H]`, `gates` `[4H]`.
+pub(crate) fn lstm_cell(
+    w_ih: Tensor<'_>,
+    w_hh: Tensor<'_>,
+    b: Tensor<'_>,
+    x: &[f32],
+    h: &mut [f32],
+    c: &mut [f32],
+    gates: &mut [f32],
+) {
+    with_elem!(w_ih.dtype(), E => gates_e::<E>(w_ih.bytes(), w_hh.bytes(), b.bytes(), x, h, gates));
+    let hidden = h.len();
+    let (i, rest) = gates.split_at(hidden);
+    let (f, rest) = rest.split_at(hidden);
+    let (g, o) = rest.split_at(hidden);
+    for j in 0..hidden {
+        let cj = sigmoid(f[j]) * c[j] + sigmoid(i[j]) * tanh(g[j]);
+        c[j] = cj;
+        h[j] = sigmoid(o[j]) * tanh(cj);
+    }
+}
+
+fn gates_e<E: Elem>(w_ih: &[u8], w_hh: &[u8], b: &[u8], x: &[f32], h: &[f32], gates: &mut [f32]) {
+    let (ri, rh) = (x.len() * E::SIZE, h.len() * E::SIZE);
+    for (r, g) in gates.iter_mut().enumerate() {
+        let a = dot::<E>(&w_ih[r * ri..(r + 1) * ri], x);
+        let bh = dot::<E>(&w_hh[r * rh..(r + 1) * rh], h);
+        *g = a + bh + E::load(&b[r * E::SIZE..]);
+    }
+}

@@ -1,0 +1,305 @@
+//! [`Weights`]: a weight file checked once against its architecture, tensors borrowed zero-copy.
+
+use super::header::{DType, Header, Shape, TensorInfo};
+use super::metadata::{self, Precision};
+use super::{Unsupported, WeightsError};
+use crate::model::{EncoderArch, MAX_CONV_LAYERS, ModelArch, TensorName, TensorSpec};
+
+/// A tensor's bytes in the caller's buffer (little-endian, row-major), with its element type.
+/// Checked at load: the length is `len * dtype.size()` and every element is finite.
+#[derive(Clone, Copy, Debug)]
+pub struct Tensor<'a> {
+    dtype: DType,
+    bytes: &'a [u8],
+}
+
+impl<'a> Tensor<'a> {
+    /// A tensor with no elements.
+    pub const EMPTY: Tensor<'static> = Tensor {
+        dtype: DType::F32,
+        bytes: &[],
+    };
+
+    /// A view of raw bytes (for kernel tests).
+    #[cfg(test)]
+    pub(crate) fn test_new(dtype: DType, bytes: &'a [u8]) -> Tensor<'a> {
+        Tensor { dtype, bytes }
+    }
+
+    /// Element type (`F32` or `F16`).
+    pub fn dtype(&self) -> DType {
+        self.dtype
+    }
+
+    /// The raw bytes, borrowed from the file.
+    pub fn bytes(&self) -> &'a [u8] {
+        self.bytes
+    }
+
+    /// Number of elements.
+    pub fn len(&self) -> usize {
+        match self.dtype.size() {
+            0 => 0,
+            s => self.bytes.len() / s,
+        }
+    }
+
+    /// Whether the tensor has no elements.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Element `i` as f32 (`None` past the end). Slow (one element); the kernels in `nn` read
+    /// whole rows.
+    pub fn get(&self, i: usize) -> Option<f32> {
+        let s = self.dtype.size();
+        let b = self
+            .bytes
+            .get(i.checked_mul(s)?..i.checked_mul(s)?.checked_add(s)?)?;
+        match self.dtype {
+            DType::F32 => Some(f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+            DType::F16 => Some(half::f16::from_bits(u16::from_le_bytes([b[0], b[1]])).to_f32()),
+            _ => None,
+        }
+    }
+}
+
+/// A convolution's weight `[out, in, k, k]` and bias `[out]`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ConvTensors<'a> {
+    pub(crate) w: Tensor<'a>,
+    pub(crate) b: Tensor<'a>,
+}
+
+/// A validated weight file: the architecture and precision from its metadata, and the tensors
+/// of the decision path borrowed from the file's bytes.
+///
+/// ```
+/// use cawm_core::weights::{Weights, WeightsError};
+/// // Eight bytes saying the header is 100 bytes long, and nothing else.
+/// let file = 100u64.to_le_bytes();
+/// assert!(matches!(Weights::from_bytes(&file), Err(WeightsError::HeaderLength { .. })));
+/// ```
+#[derive(Clone, Copy, Debug)]
+pub struct Weights<'a> {
+    arch: ModelArch,
+    precision: Precision,
+    header: Header<'a>,
+    pub(crate) convs: [ConvTensors<'a>; MAX_CONV_LAYERS],
+    pub(crate) fc_w: Tensor<'a>,
+    pub(crate) fc_b: Tensor<'a>,
+    pub(crate) embed: Tensor<'a>,
+    pub(crate) w_ih: Tensor<'a>,
+    pub(crate) w_hh: Tensor<'a>,
+    pub(crate) lstm_b: Tensor<'a>,
+    pub(crate) actor_w: Tensor<'a>,
+    pub(crate) actor_b: Tensor<'a>,
+}
+
+impl<'a> Weights<'a> {
+    /// Load a file whose metadata names its preset and variant: the architecture comes from the
+    /// file, and everything else is checked against it.
+    pub fn from_bytes(file: &'a [u8]) -> Result<Weights<'a>, WeightsError> {
+        Weights::load(file, None)
+    }
+
+    /// Load a file that must hold `arch` (preset and variant included).
+    pub fn from_bytes_for(file: &'a [u8], arch: &ModelArch) -> Result<Weights<'a>, WeightsError> {
+        Weights::load(file, Some(arch))
+    }
+
+    fn load(file: &'a [u8], expected: Option<&ModelArch>) -> Result<Weights<'a>, WeightsError> {
+        let header = Header::parse(file)?;
+        if !header.has_metadata() {
+            return Err(WeightsError::MissingMetadata {
+                key: metadata::KEY_FORMAT_VERSION,
+            });
+        }
+        let (arch, precision) = metadata::check(&header, expected)?;
+        let dtype = precision
+            .dtype()
+            .ok_or(WeightsError::Unsupported(Unsupported::Q8Precision))?;
+        check_tensors(&header, &arch, dtype)?;
+        let get = |name: TensorName| lookup(&header, name.as_str()).unwrap_or(Tensor::EMPTY);
+        let mut convs = [ConvTensors {
+            w: Tensor::EMPTY,
+            b: Tensor::EMPTY,
+        }; MAX_CONV_LAYERS];
+        if let EncoderArch::Conv { convs: stack, .. } = arch.encoder {
+            for (i, c) in convs.iter_mut().take(stack.num_layers()).enumerate() {
+                let base = TensorName::new("encoder").join("conv").index(i);
+                c.w = get(base.join("w"));
+                c.b = get(base.join("b"));
+            }
+        }
+        let named = |s: &str| get(TensorName::new(s));
+        Ok(Weights {
+            arch,
+            precision,
+            header,
+            convs,
+            fc_w: named("encoder.fc.w"),
+            fc_b: named("encoder.fc.b"),
+            embed: named("wm.action_embed.w"),
+            w_ih: named("wm.lstm.w_ih"),
+            w_hh: named("wm.lstm.w_hh"),
+            lstm_b: named("wm.lstm.b"),
+            actor_w: named("policy.actor.w"),
+            actor_b: named("policy.actor.b"),
+        })
+    }
+
+    /// The architecture the file holds.
+    pub fn arch(&self) -> &ModelArch {
+        &self.arch
+    }
+
+    /// The precision the file holds.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// Any tensor by name (all were checked at load), e.g. `policy.critic.w`.
+    pub fn tensor(&self, name: &str) -> Option<Tensor<'a>> {
+        lookup(&self.header, name)
+    }
+
+    /// A `__metadata__` value, raw (escapes undecoded), including keys this core ignores.
+    pub fn metadata(&self, key: &str) -> Option<&'a str> {
+        self.header.metadata(key)
+    }
+}
+
+/// The bytes of the (already validated) tensor `name`.
+fn lookup<'a>(header: &Header<'a>, name: &str) -> Option<Tensor<'a>> {
+    let t = header.entries().find(|t| t.name == name)?;
+    let bytes = header
+        .data()
+        .get(usize::try_from(t.start).ok()?..usize::try_from(t.end).ok()?)?;
+    Some(Tensor {
+        dtype: t.dtype,
+        bytes,
+    })
+}
+
+fn spec_of(arch: &ModelArch, name: &str) -> Option<TensorSpec> {
+    let mut found = None;
+    arch.for_each_tensor(|s| {
+        if found.is_none() && s.name.as_str() == name {
+            found = Some(*s);
+        }
+    });
+    found
+}
+
+/// Every entry is an architecture tensor of the right dtype, shape and length, inside the data
+/// section, overlapping no other, finite; and none is missing.
+fn check_tensors(header: &Header<'_>, arch: &ModelArch, dtype: DType) -> Result<(), WeightsError> {
+    let data = header.data();
+    let mut count = 0usize;
+    for (i, t) in header.entries().enumerate() {
+        let name = TensorName::truncated(t.name);
+        let spec = spec_of(arch, t.name).ok_or(WeightsError::UnexpectedTensor { name })?;
+        // Names are known and distinct up to here, so `i` stays below the architecture's
+        // tensor count: the scan of earlier entries is bounded by it, whatever the file holds.
+        for u in header.entries().take(i) {
+            if u.name == t.name {
+                return Err(WeightsError::DuplicateTensor { name });
+            }
+        }
+        check_one(&t, &spec, dtype, data.len())?;
+        for u in header.entries().take(i) {
+            if t.start < t.end && u.start < u.end && t.start < u.end && u.start < t.end {
+                return Err(WeightsError::Overlap {
+                    name,
+                    other: TensorName::truncated(u.name),
+                });
+            }
+        }
+        // In bounds (checked above), so the conversions and the slice succeed.
+        let bytes = usize::try_from(t.start)
+            .ok()
+            .zip(usize::try_from(t.end).ok())
+            .and_then(|(s, e)| data.get(s..e))
+            .unwrap_or(&[]);
+        if let Some(index) = first_non_finite(dtype, bytes) {
+            return Err(WeightsError::NonFinite { name, index });
+        }
+        count += 1;
+    }
+    let mut missing = None;
+    arch.for_each_tensor(|s| {
+        if missing.is_none() && !header.entries().any(|t| t.name == s.name.as_str()) {
+            missing = Some(s.name);
+        }
+    });
+    match missing {
+        Some(name) => Err(WeightsError::MissingTensor { name }),
+        None => {
+            debug_assert_eq!(count, arch_tensor_count(arch));
+            Ok(())
+        }
+    }
+}
+
+fn arch_tensor_count(arch: &ModelArch) -> usize {
+    let mut n = 0;
+    arch.for_each_tensor(|_| n += 1);
+    n
+}
+
+fn check_one(
+    t: &TensorInfo<'_>,
+    spec: &TensorSpec,
+    dtype: DType,
+    data_len: usize,
+) -> Result<(), WeightsError> {
+    let name = spec.name;
+    if t.dtype != dtype {
+        return Err(WeightsError::Dtype {
+            name,
+            found: t.dtype,
+            expected: dtype,
+        });
+    }
+    let expected_shape = Shape::new(spec.shape());
+    if t.shape != expected_shape {
+        return Err(WeightsError::Shape {
+            name,
+            found: t.shape,
+            expected: expected_shape,
+        });
+    }
+    // The shape equals the architecture's, so this product is small and exact.
+    let expected = (spec.num_elements() as u64).saturating_mul(dtype.size() as u64);
+    let bytes = t.end.saturating_sub(t.start);
+    if t.end < t.start || bytes != expected {
+        return Err(WeightsError::DataLength {
+            name,
+            bytes,
+            expected,
+        });
+    }
+    if t.end > data_len as u64 {
+        return Err(WeightsError::OutOfBounds {
+            name,
+            start: t.start,
+            end: t.end,
+            data_len,
+        });
+    }
+    Ok(())
+}
+
+fn first_non_finite(dtype: DType, bytes: &[u8]) -> Option<usize> {
+    match dtype {
+        DType::F32 => bytes
+            .chunks_exact(4)
+            .position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite()),
+        // Exponent bits all set: infinity or NaN.
+        DType::F16 => bytes
+            .chunks_exact(2)
+            .position(|b| u16::from_le_bytes([b[0], b[1]]) & 0x7c00 == 0x7c00),
+        _ => None,
+    }
+}

@@ -1,0 +1,320 @@
+//! Shared fixtures: weight files written from the architecture description itself, and a
+//! textbook forward pass to check the core against.
+
+#![allow(dead_code)]
+
+use cawm_core::env::{OBS_LEN, Observation, SCENE_LEN, hwc_to_chw_f32};
+use cawm_core::model::{EncoderArch, ModelArch, START_TOKEN};
+use cawm_core::rng::Rng;
+use cawm_core::weights::{Precision, for_each_metadata};
+use std::collections::BTreeMap;
+
+/// One tensor of a fixture file: name, dtype name, shape, f32 values.
+#[derive(Clone, Debug)]
+pub struct Entry {
+    pub name: String,
+    pub dtype: String,
+    pub shape: Vec<usize>,
+    pub values: Vec<f32>,
+}
+
+impl Entry {
+    pub fn bytes(&self) -> Vec<u8> {
+        match self.dtype.as_str() {
+            "F16" => self
+                .values
+                .iter()
+                .flat_map(|&v| half::f16::from_f32(v).to_bits().to_le_bytes())
+                .collect(),
+            "F64" => self
+                .values
+                .iter()
+                .flat_map(|&v| (v as f64).to_le_bytes())
+                .collect(),
+            _ => self.values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        }
+    }
+}
+
+/// Deterministic pseudo-random weights for every tensor of `arch`, uniform in
+/// `±sqrt(3 / fan_in)` (biases `±0.1`), so activations stay of order one.
+pub fn random_weights(arch: &ModelArch, seed: u64) -> Vec<Entry> {
+    let mut rng = Rng::seed(seed);
+    let mut out = Vec::new();
+    arch.for_each_tensor(|t| {
+        let shape = t.shape().to_vec();
+        let fan_in: usize = if shape.len() > 1 {
+            shape[1..].iter().product()
+        } else {
+            1
+        };
+        let scale = if shape.len() > 1 {
+            (3.0 / fan_in as f32).sqrt()
+        } else {
+            0.1
+        };
+        let values = (0..t.num_elements())
+            .map(|_| (rng.next_f32() * 2.0 - 1.0) * scale)
+            .collect();
+        out.push(Entry {
+            name: t.name.as_str().to_string(),
+            dtype: "F32".into(),
+            shape,
+            values,
+        });
+    });
+    out
+}
+
+/// The same entries with every value rounded to f16 (still stored as F32).
+pub fn rounded_to_f16(entries: &[Entry]) -> Vec<Entry> {
+    entries
+        .iter()
+        .map(|e| Entry {
+            values: e
+                .values
+                .iter()
+                .map(|&v| half::f16::from_f32(v).to_f32())
+                .collect(),
+            ..e.clone()
+        })
+        .collect()
+}
+
+/// The same entries stored as F16.
+pub fn as_f16(entries: &[Entry]) -> Vec<Entry> {
+    entries
+        .iter()
+        .map(|e| Entry {
+            dtype: "F16".into(),
+            ..e.clone()
+        })
+        .collect()
+}
+
+/// The metadata the core expects for `arch` at `precision`.
+pub fn metadata(arch: &ModelArch, precision: Precision) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    for_each_metadata(arch, precision, |k, v| {
+        m.insert(k.to_string(), v.to_string());
+    });
+    m
+}
+
+/// A safetensors file written by hand (tensors in the given order, contiguous, header padded
+/// to 8 bytes), so that tests can also write what the `safetensors` crate never would.
+pub fn write(entries: &[Entry], meta: &BTreeMap<String, String>) -> Vec<u8> {
+    let mut json = String::from("{");
+    if !meta.is_empty() {
+        json.push_str("\"__metadata__\":{");
+        let pairs: Vec<String> = meta
+            .iter()
+            .map(|(k, v)| format!("\"{k}\":\"{v}\""))
+            .collect();
+        json.push_str(&pairs.join(","));
+        json.push_str("},");
+    }
+    let mut data = Vec::new();
+    let mut parts = Vec::new();
+    for e in entries {
+        let b = e.bytes();
+        let shape: Vec<String> = e.shape.iter().map(|d| d.to_string()).collect();
+        parts.push(format!(
+            "\"{}\":{{\"dtype\":\"{}\",\"shape\":[{}],\"data_offsets\":[{},{}]}}",
+            e.name,
+            e.dtype,
+            shape.join(","),
+            data.len(),
+            data.len() + b.len()
+        ));
+        data.extend_from_slice(&b);
+    }
+    json.push_str(&parts.join(","));
+    json.push('}');
+    while json.len() % 8 != 0 {
+        json.push(' ');
+    }
+    let mut file = (json.len() as u64).to_le_bytes().to_vec();
+    file.extend_from_slice(json.as_bytes());
+    file.extend_from_slice(&data);
+    file
+}
+
+/// A valid file for `arch` at `precision` (F32 or F16), weights from `seed`.
+pub fn valid_file(arch: &ModelArch, precision: Precision, seed: u64) -> Vec<u8> {
+    let entries = random_weights(arch, seed);
+    let entries = match precision {
+        Precision::F16 => as_f16(&entries),
+        _ => entries,
+    };
+    write(&entries, &metadata(arch, precision))
+}
+
+/// The file's JSON header, as text.
+pub fn header_text(file: &[u8]) -> String {
+    let n = u64::from_le_bytes(file[..8].try_into().unwrap()) as usize;
+    String::from_utf8(file[8..8 + n].to_vec()).unwrap()
+}
+
+/// `file` with its header replaced by `edit(header)` (the data section kept).
+pub fn with_header(file: &[u8], edit: impl FnOnce(String) -> String) -> Vec<u8> {
+    let n = u64::from_le_bytes(file[..8].try_into().unwrap()) as usize;
+    let json = edit(header_text(file));
+    let mut out = (json.len() as u64).to_le_bytes().to_vec();
+    out.extend_from_slice(json.as_bytes());
+    out.extend_from_slice(&file[8 + n..]);
+    out
+}
+
+/// A scene with structure at every scale (smooth gradients plus pseudo-random texture).
+pub fn test_scene(seed: u64) -> Vec<u8> {
+    let mut rng = Rng::seed(seed);
+    let mut v = Vec::with_capacity(SCENE_LEN);
+    for i in 0..SCENE_LEN / 3 {
+        let (x, y) = (i % 1200, i / 1200);
+        let noise = rng.below(64) as usize;
+        v.push(((x / 5 + noise) % 256) as u8);
+        v.push(((y / 3 + noise * 2) % 256) as u8);
+        v.push((((x + y) / 7 + noise) % 256) as u8);
+    }
+    v
+}
+
+/// The textbook forward pass, straight from the architecture docs, on named f32 tensors.
+pub struct Reference<'a> {
+    pub arch: ModelArch,
+    tensors: BTreeMap<&'a str, &'a Entry>,
+    pub h: Vec<f32>,
+    pub c: Vec<f32>,
+    pub prev: usize,
+}
+
+impl<'a> Reference<'a> {
+    pub fn new(arch: ModelArch, entries: &'a [Entry]) -> Self {
+        let tensors = entries.iter().map(|e| (e.name.as_str(), e)).collect();
+        let hidden = arch.lstm.hidden;
+        Reference {
+            arch,
+            tensors,
+            h: vec![0.0; hidden],
+            c: vec![0.0; hidden],
+            prev: START_TOKEN,
+        }
+    }
+
+    fn t(&self, name: &str) -> &[f32] {
+        &self.tensors[name].values
+    }
+
+    /// Logits for `obs`, advancing the state; the next previous action is `argmax`.
+    pub fn step(&mut self, obs: &Observation, context: &[f32]) -> Vec<f32> {
+        assert_eq!(obs.len(), OBS_LEN);
+        let mut x = vec![0.0f32; OBS_LEN];
+        hwc_to_chw_f32(obs, &mut x).unwrap();
+        let EncoderArch::Conv { convs, feature_dim } = self.arch.encoder else {
+            panic!()
+        };
+        let mut side = self.arch.obs_size;
+        for (i, l) in convs.layers().iter().enumerate() {
+            let w = self.t(&format!("encoder.conv{i}.w"));
+            let b = self.t(&format!("encoder.conv{i}.b"));
+            let os = l.out_size(side);
+            let mut y = vec![0.0f32; l.out_channels * os * os];
+            for o in 0..l.out_channels {
+                for oy in 0..os {
+                    for ox in 0..os {
+                        let mut s = 0.0f32;
+                        for ci in 0..l.in_channels {
+                            for ky in 0..l.kernel {
+                                for kx in 0..l.kernel {
+                                    let iy = (oy * l.stride + ky) as isize - l.padding as isize;
+                                    let ix = (ox * l.stride + kx) as isize - l.padding as isize;
+                                    if iy < 0
+                                        || ix < 0
+                                        || iy as usize >= side
+                                        || ix as usize >= side
+                                    {
+                                        continue;
+                                    }
+                                    let wi =
+                                        ((o * l.in_channels + ci) * l.kernel + ky) * l.kernel + kx;
+                                    s += w[wi] * x[(ci * side + iy as usize) * side + ix as usize];
+                                }
+                            }
+                        }
+                        y[(o * os + oy) * os + ox] = (s + b[o]).max(0.0);
+                    }
+                }
+            }
+            x = y;
+            side = os;
+        }
+        let z = matvec(
+            self.t("encoder.fc.w"),
+            self.t("encoder.fc.b"),
+            &x,
+            feature_dim,
+        )
+        .into_iter()
+        .map(|v| v.max(0.0))
+        .collect::<Vec<_>>();
+        let e_dim = self.arch.action_embed_dim;
+        let e = &self.t("wm.action_embed.w")[self.prev * e_dim..(self.prev + 1) * e_dim];
+        let input: Vec<f32> = z.iter().chain(e).chain(context).copied().collect();
+        let hidden = self.arch.lstm.hidden;
+        let gi = matvec(
+            self.t("wm.lstm.w_ih"),
+            self.t("wm.lstm.b"),
+            &input,
+            4 * hidden,
+        );
+        let zero = vec![0.0; 4 * hidden];
+        let gh = matvec(self.t("wm.lstm.w_hh"), &zero, &self.h, 4 * hidden);
+        let sig = |v: f32| 1.0 / (1.0 + (-v).exp());
+        for j in 0..hidden {
+            let g = |k: usize| gi[k * hidden + j] + gh[k * hidden + j];
+            self.c[j] = sig(g(1)) * self.c[j] + sig(g(0)) * g(2).tanh();
+            self.h[j] = sig(g(3)) * self.c[j].tanh();
+        }
+        let logits = matvec(
+            self.t("policy.actor.w"),
+            self.t("policy.actor.b"),
+            &self.h,
+            81,
+        );
+        self.prev = argmax(&logits);
+        logits
+    }
+}
+
+fn matvec(w: &[f32], b: &[f32], x: &[f32], rows: usize) -> Vec<f32> {
+    (0..rows)
+        .map(|r| {
+            w[r * x.len()..(r + 1) * x.len()]
+                .iter()
+                .zip(x)
+                .map(|(a, b)| a * b)
+                .sum::<f32>()
+                + b[r]
+        })
+        .collect()
+}
+
+pub fn argmax(v: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &x) in v.iter().enumerate() {
+        if x > v[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+/// Largest `|a - b|` relative to `max(1, max |b|)`.
+pub fn max_rel_err(a: &[f32], b: &[f32]) -> f32 {
+    let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+    a.iter()
+        .zip(b)
+        .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
+        / scale
+}
