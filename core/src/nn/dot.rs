@@ -15,6 +15,20 @@ fn reduce<const L: usize>(mut acc: [f32; L]) -> f32 {
     acc[0]
 }
 
+/// `acc += w * x`, lane by lane (one vector multiply and add when `L` fits a register).
+#[inline(always)]
+fn mul_acc<const L: usize>(acc: &mut [f32; L], w: &[f32; L], x: &[f32; L]) {
+    for j in 0..L {
+        acc[j] += w[j] * x[j];
+    }
+}
+
+/// Block `blk` of `x` as a fixed-size array (the caller keeps `blk` in range).
+#[inline(always)]
+fn block<const L: usize>(x: &[f32], blk: usize) -> &[f32; L] {
+    x[blk * L..(blk + 1) * L].try_into().unwrap_or(&[0.0; L])
+}
+
 /// `N` dot products of one weight row `w` (`xs[n].len()` elements of `E`) with the rows `xs`,
 /// sharing each weight load: `L` lane accumulators per product over whole blocks of `L`
 /// elements, reduced pairwise, then the tail added in order. Every product gets the same
@@ -23,20 +37,12 @@ fn reduce<const L: usize>(mut acc: [f32; L]) -> f32 {
 pub(crate) fn dotn<E: Elem, const L: usize, const N: usize>(w: &[u8], xs: [&[f32]; N]) -> [f32; N] {
     let len = xs[0].len();
     let w = &w[..len * E::SIZE];
-    let xs = xs.map(|x| &x[..len]);
     let blocks = len / L;
     let mut acc = [[0.0f32; L]; N];
-    for blk in 0..blocks {
-        let wb = &w[blk * L * E::SIZE..(blk + 1) * L * E::SIZE];
-        let mut wv = [0.0f32; L];
-        for (j, v) in wv.iter_mut().enumerate() {
-            *v = E::load(&wb[j * E::SIZE..]);
-        }
-        for n in 0..N {
-            let xb = &xs[n][blk * L..(blk + 1) * L];
-            for j in 0..L {
-                acc[n][j] += wv[j] * xb[j];
-            }
+    for (blk, wb) in w.chunks_exact(L * E::SIZE).enumerate() {
+        let wv: [f32; L] = E::load_block(wb);
+        for (a, x) in acc.iter_mut().zip(xs) {
+            mul_acc(a, &wv, block(x, blk));
         }
     }
     let mut out = acc.map(reduce);

@@ -6,6 +6,9 @@ pub(crate) trait Elem {
     const SIZE: usize;
     /// The element at the start of `b` (`b` holds at least `SIZE` bytes).
     fn load(b: &[u8]) -> f32;
+    /// `L` consecutive elements from `b` (`b` holds `L * SIZE` bytes), written so that the
+    /// compiler turns it into vector loads (and, for `F16`, vector conversion).
+    fn load_block<const L: usize>(b: &[u8]) -> [f32; L];
 }
 
 /// `F32` storage.
@@ -19,6 +22,14 @@ impl Elem for F32 {
     fn load(b: &[u8]) -> f32 {
         f32::from_le_bytes([b[0], b[1], b[2], b[3]])
     }
+    #[inline(always)]
+    fn load_block<const L: usize>(b: &[u8]) -> [f32; L] {
+        let mut out = [0.0; L];
+        for (v, c) in out.iter_mut().zip(b.chunks_exact(4)) {
+            *v = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+        }
+        out
+    }
 }
 
 impl Elem for F16 {
@@ -26,6 +37,14 @@ impl Elem for F16 {
     #[inline(always)]
     fn load(b: &[u8]) -> f32 {
         f16_to_f32(u16::from_le_bytes([b[0], b[1]]))
+    }
+    #[inline(always)]
+    fn load_block<const L: usize>(b: &[u8]) -> [f32; L] {
+        let mut out = [0.0; L];
+        for (v, c) in out.iter_mut().zip(b.chunks_exact(2)) {
+            *v = f16_to_f32(u16::from_le_bytes([c[0], c[1]]));
+        }
+        out
     }
 }
 

@@ -1,0 +1,62 @@
+//! Latency of one saccade decision (batch 1, one thread): a plain timing loop, not criterion.
+//!
+//! `cargo bench -p cawm-core --bench decision` prints p50 / p99 / max per preset and precision
+//! over individually timed `Agent::step` calls (foveation included), after a warm-up. Weights
+//! are the tests' pseudo-random fixture: latency does not depend on their values.
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use cawm_core::agent::{Agent, workspace_len};
+use cawm_core::env::{Cell, Scene};
+use cawm_core::model::{ModelArch, Preset, Variant};
+use cawm_core::weights::{Precision, Weights};
+use std::hint::black_box;
+use std::time::Instant;
+
+fn main() {
+    let scene_px = common::test_scene(1);
+    let scene = Scene::new(&scene_px).unwrap();
+    let runs: usize = std::env::var("DECISIONS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3000);
+    println!("preset precision   p50 us   p99 us   max us   (n = {runs})");
+    for preset in [Preset::Tiny, Preset::Small] {
+        let arch = ModelArch::new(preset, Variant::Byol);
+        for precision in [Precision::F32, Precision::F16] {
+            let only = std::env::var("ONLY").unwrap_or_default();
+            if !only.is_empty() && only != format!("{}-{}", preset.name(), precision.name()) {
+                continue;
+            }
+            let file = common::valid_file(&arch, precision, 1);
+            let weights = Weights::from_bytes(&file).unwrap();
+            let mut ws = vec![0.0f32; workspace_len(&arch)];
+            let mut agent = Agent::new(weights, &mut ws).unwrap();
+            let mut cell = Cell::new(16, 11).unwrap();
+            let mut times = Vec::with_capacity(runs);
+            for i in 0..runs + runs / 10 {
+                if i % 25 == 0 {
+                    agent.begin_episode_without_context().unwrap();
+                }
+                let t = Instant::now();
+                let a = agent.step(black_box(&scene), cell).unwrap();
+                let dt = t.elapsed();
+                cell = a.apply(cell);
+                if i >= runs / 10 {
+                    times.push(dt.as_secs_f64() * 1e6);
+                }
+            }
+            times.sort_by(f64::total_cmp);
+            let q = |p: f64| times[((times.len() - 1) as f64 * p) as usize];
+            println!(
+                "{:6} {:9} {:8.1} {:8.1} {:8.1}",
+                preset.name(),
+                precision.name(),
+                q(0.5),
+                q(0.99),
+                times[times.len() - 1]
+            );
+        }
+    }
+}
