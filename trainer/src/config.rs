@@ -93,6 +93,12 @@ pub struct TrainConfig {
     pub reward_norm_ema: f64,
     /// Weight of the BYOL world-model loss next to the PPO loss.
     pub wm_coef: f64,
+    /// DIAGNOSTIC ONLY, 0 in every reported result: coefficient of a potential-based shaping
+    /// reward `gamma * phi(l') - phi(l)` with `phi = -(fewest saccades to the target)` (Ng et
+    /// al. 1999: leaves the optimal policies unchanged). It uses the true target, so it tells
+    /// whether the learner can learn at all when the reward is dense; it is not the benchmark.
+    #[serde(default)]
+    pub diagnostic_shaping: f64,
 
     // --- evaluation (DESIGN.md protocol) -----------------------------------------------------
     /// Evaluate every this many training episodes (the paper: 10).
@@ -151,6 +157,7 @@ impl TrainConfig {
             target_ema: 0.99,
             reward_norm_ema: 0.99,
             wm_coef: 1.0,
+            diagnostic_shaping: 0.0,
             eval_every_episodes: 10,
             eval_starts_per_task: eval_starts,
             final_eval_starts_per_task: 50,
@@ -247,6 +254,7 @@ impl TrainConfig {
             ("max_grad_norm", self.max_grad_norm),
             ("intrinsic_coef", self.intrinsic_coef),
             ("wm_coef", self.wm_coef),
+            ("diagnostic_shaping", self.diagnostic_shaping),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(bad(field, v, "must be a finite number, 0 or above"));

@@ -25,7 +25,9 @@
 //!   [`open_loop_valid_mask`], so no prediction reaches it).
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
-use cawm_core::env::{EnvError, EnvStep, NUM_ACTIONS, OBS_LEN, TaskId, VecEnv, hwc_to_chw_f32};
+use cawm_core::env::{
+    Cell, EnvError, EnvStep, NUM_ACTIONS, OBS_LEN, TaskId, VecEnv, hwc_to_chw_f32,
+};
 use cawm_core::model::START_TOKEN;
 use cawm_core::rng::Rng;
 
@@ -55,6 +57,9 @@ pub struct EpisodeRecord {
     pub h: Vec<f32>,
     /// Closed-loop cell states `c_t`, same layout as `h`.
     pub c: Vec<f32>,
+    /// Gaze cells `l_0 ..= l_L` (start, then after each step): for diagnostics and scanpath
+    /// analysis, never an input of the agent.
+    pub cells: Vec<Cell>,
 }
 
 impl EpisodeRecord {
@@ -180,8 +185,12 @@ pub fn collect_round(
             truncated: false,
             h: Vec::new(),
             c: Vec::new(),
+            cells: Vec::new(),
         })
         .collect();
+    for (r, e) in records.iter_mut().zip(env.episodes()) {
+        r.cells.push(e.cell());
+    }
     // `ended[i]`: the env step that ended slot i has happened; `finished[i]`: its final
     // observation has been forwarded and recorded too.
     let mut ended = vec![false; n];
@@ -226,6 +235,7 @@ pub fn collect_round(
             if s.active {
                 let r = &mut records[i];
                 r.rewards.push(s.reward);
+                r.cells.push(s.cell);
                 r.terminated = s.terminated;
                 r.truncated = s.truncated;
                 ended[i] = s.terminated || s.truncated;
@@ -398,6 +408,7 @@ mod tests {
             truncated: true,
             h: (0..=l).flat_map(|t| vec![t as f32; hidden]).collect(),
             c: (0..=l).flat_map(|t| vec![-(t as f32); hidden]).collect(),
+            cells: vec![Cell::default(); l + 1],
         }
     }
 

@@ -361,7 +361,8 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
         }
         let (int_mean, int_std) = mean_std(&normalized);
         let ext_mean = records.iter().flat_map(|r| &r.rewards).sum::<f32>() as f64 / steps as f64;
-        let (advantages, returns) = advantages_of(&records, &r_int, cfg);
+        let targets: Vec<_> = tasks.iter().map(|t| t.target).collect();
+        let (advantages, returns) = advantages_of(&records, &r_int, cfg, &targets);
 
         // --- 4. PPO + BYOL update over minibatches of whole sequences ------------------------
         let num_obs: Vec<usize> = records.iter().map(EpisodeRecord::num_obs).collect();
@@ -676,6 +677,7 @@ fn advantages_of(
     records: &[EpisodeRecord],
     r_int: &[Vec<f32>],
     cfg: &TrainConfig,
+    shaping_targets: &[cawm_core::env::Cell],
 ) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
     let n = records.len();
     let t_max = records.iter().map(EpisodeRecord::len).max().unwrap_or(0);
@@ -687,9 +689,27 @@ fn advantages_of(
     let mut trunc_values = vec![0.0f32; len];
     for (e, r) in records.iter().enumerate() {
         let l = r.len();
+        // Diagnostic shaping (0 by default): phi = -(fewest saccades to the target).
+        let phi = (cfg.diagnostic_shaping != 0.0).then(|| {
+            let target = shaping_targets[r.task as usize];
+            let steps = cawm_core::env::reference::optimal_steps(target);
+            r.cells
+                .iter()
+                .map(|c| -(steps[c.index()] as f32))
+                .collect::<Vec<f32>>()
+        });
         for (t, (&r_ext, &r_in)) in r.rewards.iter().zip(&r_int[e]).enumerate() {
             let i = t * n + e;
             rewards[i] = r_ext + (cfg.intrinsic_coef as f32) * r_in;
+            if let Some(phi) = &phi {
+                // A terminal state's potential is 0, so the shaping sums to -phi(l_0) at most.
+                let next = if t + 1 == l && r.terminated {
+                    0.0
+                } else {
+                    phi[t + 1]
+                };
+                rewards[i] += cfg.diagnostic_shaping as f32 * (cfg.gamma as f32 * next - phi[t]);
+            }
             values[i] = r.values[t];
             terminated[i] = t + 1 == l && r.terminated;
             truncated[i] = t + 1 == l && r.truncated;
