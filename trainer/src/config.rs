@@ -105,6 +105,10 @@ pub struct TrainConfig {
     pub eval_every_episodes: u64,
     /// Start cells per task in the periodic evaluations.
     pub eval_starts_per_task: usize,
+    /// At least this many episodes in each periodic evaluation: with few tasks the starts per
+    /// task are raised to `ceil(eval_min_episodes / tasks)` (2 starts on one task say nothing).
+    #[serde(default = "default_eval_min_episodes")]
+    pub eval_min_episodes: usize,
     /// Start cells per task in the final evaluation (at least 50).
     pub final_eval_starts_per_task: usize,
     /// Seed of the fixed evaluation start cells (the same at every evaluation).
@@ -160,6 +164,7 @@ impl TrainConfig {
             diagnostic_shaping: 0.0,
             eval_every_episodes: 10,
             eval_starts_per_task: eval_starts,
+            eval_min_episodes: default_eval_min_episodes(),
             final_eval_starts_per_task: 50,
             eval_seed: 12345,
             eval_sample: true,
@@ -283,6 +288,13 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// Start cells per task of a periodic evaluation over `num_active` tasks: at least
+    /// `eval_starts_per_task`, and enough for `eval_min_episodes` episodes in all.
+    pub fn periodic_eval_starts(&self, num_active: usize) -> usize {
+        self.eval_starts_per_task
+            .max(self.eval_min_episodes.div_ceil(num_active.max(1)))
+    }
+
     /// The task indices a run trains on (`tasks`, or every task of the manifest).
     pub fn active_tasks(&self, num_tasks: usize) -> Vec<u16> {
         if self.tasks.is_empty() {
@@ -303,6 +315,10 @@ impl TrainConfig {
     }
 }
 
+fn default_eval_min_episodes() -> usize {
+    40
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -314,6 +330,14 @@ mod tests {
                 TrainConfig::new(p, v).validate(20).unwrap();
             }
         }
+    }
+
+    #[test]
+    fn periodic_evaluations_hold_enough_episodes() {
+        let c = TrainConfig::new(Preset::Small, Variant::Byol);
+        assert_eq!(c.periodic_eval_starts(20), 2); // 40 episodes over 20 tasks
+        assert_eq!(c.periodic_eval_starts(1), 40);
+        assert_eq!(c.periodic_eval_starts(3), 14);
     }
 
     #[test]

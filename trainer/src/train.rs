@@ -420,7 +420,7 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
                 &learner.agent.valid(),
                 &tasks,
                 &active,
-                cfg.eval_starts_per_task,
+                cfg.periodic_eval_starts(active.len()),
                 cfg,
                 p.episodes,
                 &plain,
