@@ -191,13 +191,16 @@ struct Progress {
 }
 
 /// The learner: online agent (autodiff), EMA target encoder, optimizer.
-struct Learner {
-    agent: Agent,
-    target: Encoder,
+pub struct Learner {
+    /// The online agent, on the autodiff device.
+    pub agent: Agent,
+    /// The EMA target encoder of the world model.
+    pub target: Encoder,
     optim: ModuleOptimizer,
 }
 
-fn fresh_learner(arch: &ModelArch, cfg: &TrainConfig, device: &Device) -> Learner {
+/// A freshly initialized learner for `arch` (seeds `device` with `cfg.seed`).
+pub fn fresh_learner(arch: &ModelArch, cfg: &TrainConfig, device: &Device) -> Learner {
     device.seed(cfg.seed);
     let agent = init_agent(arch, device);
     let target = ema_copy(
@@ -493,7 +496,7 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
 }
 
 /// One minibatch: forward with gradients, PPO + BYOL loss, global-norm clip, AdamW, EMA.
-fn train_step(
+pub fn train_step(
     mut l: Learner,
     b: &crate::rollout::SeqBatch,
     arch: &ModelArch,
