@@ -12,7 +12,6 @@ use cawm_core::env::VecEnv;
 use cawm_core::model::arch::{ModelArch, Preset, Variant};
 use cawm_core::rng::Rng;
 use cawm_trainer::config::TrainConfig;
-use cawm_trainer::ppo::PpoCoefs;
 use cawm_trainer::rollout::{EpisodeTargets, RolloutModel, build_batch, collect_round, sequences};
 use cawm_trainer::train::{fresh_learner, train_step};
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -72,13 +71,7 @@ fn bench(c: &mut Criterion) {
         &seqs[..per_mb.min(seqs.len())],
         cfg.seq_len,
     );
-    let coefs = PpoCoefs {
-        clip_coef: cfg.clip_coef as f32,
-        vf_coef: cfg.vf_coef as f32,
-        ent_coef: cfg.ent_coef as f32,
-        clip_vloss: cfg.clip_vloss,
-        norm_adv: cfg.norm_adv,
-    };
+    let coefs = cfg.ppo_coefs();
     let mut learner = Some(learner);
     g.bench_function("ppo_byol_minibatch_128_steps", |b| {
         b.iter(|| {

@@ -8,6 +8,8 @@ use std::path::PathBuf;
 use cawm_core::model::arch::{Preset, Variant};
 use serde::{Deserialize, Serialize};
 
+use crate::ppo::PpoCoefs;
+
 /// Why a configuration is unusable. The message names the field and the constraint.
 #[derive(Debug, thiserror::Error, PartialEq)]
 #[error("invalid config: {field} = {value}: {reason}")]
@@ -293,6 +295,17 @@ impl TrainConfig {
     pub fn periodic_eval_starts(&self, num_active: usize) -> usize {
         self.eval_starts_per_task
             .max(self.eval_min_episodes.div_ceil(num_active.max(1)))
+    }
+
+    /// The coefficients the PPO loss reads, from this config.
+    pub fn ppo_coefs(&self) -> PpoCoefs {
+        PpoCoefs {
+            clip_coef: self.clip_coef as f32,
+            vf_coef: self.vf_coef as f32,
+            ent_coef: self.ent_coef as f32,
+            clip_vloss: self.clip_vloss,
+            norm_adv: self.norm_adv,
+        }
     }
 
     /// The task indices a run trains on (`tasks`, or every task of the manifest).

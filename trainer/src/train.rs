@@ -321,13 +321,7 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
     let mut shuffle_rng = Rng::from_state(p.shuffle_rng);
 
     let bar = progress_bar(opts.progress, cfg.total_episodes, p.episodes);
-    let coefs = PpoCoefs {
-        clip_coef: cfg.clip_coef as f32,
-        vf_coef: cfg.vf_coef as f32,
-        ent_coef: cfg.ent_coef as f32,
-        clip_vloss: cfg.clip_vloss,
-        norm_adv: cfg.norm_adv,
-    };
+    let coefs = cfg.ppo_coefs();
 
     // --- the loop: one PPO update per iteration ----------------------------------------------
     while p.episodes < cfg.total_episodes {
