@@ -325,7 +325,11 @@ fn nan_and_infinite_weights_are_refused() {
         (1e6, Precision::F16),
     ] {
         let mut entries = random_weights(&TINY, 1);
-        entries[6].values[17] = bad;
+        let embed = entries
+            .iter_mut()
+            .find(|e| e.name == "wm.action_embed.w")
+            .expect("the embedding table");
+        embed.values[17] = bad;
         if precision == Precision::F16 {
             entries = as_f16(&entries);
         }

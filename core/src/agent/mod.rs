@@ -43,6 +43,7 @@ use crate::model::{EncoderArch, ModelArch, START_TOKEN};
 use crate::nn::conv::{Input, conv2d_relu};
 use crate::nn::linear::{linear, row};
 use crate::nn::lstm::lstm_cell;
+use crate::nn::norm::layer_norm;
 use crate::rng::Rng;
 use crate::weights::{Unsupported, Weights};
 use workspace::Layout;
@@ -229,6 +230,7 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         };
         let (z, rest) = x.split_at_mut(feature_dim);
         linear(w.fc_w, w.fc_b, flat, z, true);
+        layer_norm(w.norm_w, w.norm_b, z);
         row(
             w.embed,
             self.prev_action,

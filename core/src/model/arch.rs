@@ -19,8 +19,11 @@
 //! # Encoders
 //!
 //! - [`EncoderArch::Conv`]: each [`ConvLayer`] is a convolution followed by ReLU; the output is
-//!   flattened in `[channels, height, width]` order, then a linear layer to `feature_dim` and a
-//!   ReLU.
+//!   flattened in `[channels, height, width]` order, then a linear layer to `feature_dim`, a
+//!   ReLU, and a layer norm (`y = (x - mean) / sqrt(var + LAYER_NORM_EPS) * w + b`, mean and
+//!   biased variance over the `feature_dim` entries). The norm keeps `z_t` at unit scale: without
+//!   it the features grew past 10 within 100 updates and saturated the LSTM's gates, and
+//!   localization learned 2-3x slower (`trainer/examples/localize_probe.rs`).
 //! - [`EncoderArch::ResNet18`]: the standard ResNet-18 (BasicBlocks `[2, 2, 2, 2]`, widths
 //!   `[64, 128, 256, 512]`, 7x7/2 stem with padding 3, 3x3/2 max-pool with padding 1, BatchNorm
 //!   after every convolution, 1x1/2 downsample on the first block of layers 2-4), global average
@@ -54,6 +57,7 @@
 //! |------|-------|----------------|
 //! | `encoder.conv{i}.w`, `encoder.conv{i}.b` | `[out, in, k, k]`, `[out]` | yes (conv encoder) |
 //! | `encoder.fc.w`, `encoder.fc.b` | `[feature_dim, flat]`, `[feature_dim]` | yes (conv encoder) |
+//! | `encoder.norm.w`, `encoder.norm.b` | `[feature_dim]` each (layer-norm scale, shift) | yes (conv encoder) |
 //! | `encoder.stem.w`, `encoder.stem.b` | `[64, 3, 7, 7]`, `[64]` | yes (ResNet-18) |
 //! | `encoder.layer{l}.{j}.conv{1,2}.{w,b}` | 3x3 | yes (ResNet-18, l = 1..=4, j = 0, 1) |
 //! | `encoder.layer{l}.0.down.{w,b}` | 1x1 | yes (ResNet-18, l = 2..=4) |
@@ -72,6 +76,9 @@ use core::fmt;
 
 /// Index of the start token in the action-embedding table: `e(a_{-1})` at an episode start.
 pub const START_TOKEN: usize = NUM_ACTIONS;
+
+/// The layer norm's `epsilon` (burn's `LayerNormConfig` default).
+pub const LAYER_NORM_EPS: f32 = 1e-5;
 
 /// The most convolution layers a [`ConvStack`] holds.
 pub const MAX_CONV_LAYERS: usize = 4;
@@ -294,7 +301,7 @@ impl ResNetArch {
 /// The observation encoder `f`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum EncoderArch {
-    /// Conv + ReLU layers, flatten, linear to `feature_dim`, ReLU.
+    /// Conv + ReLU layers, flatten, linear to `feature_dim`, ReLU, layer norm.
     Conv {
         /// The convolutions.
         convs: ConvStack,
@@ -490,6 +497,8 @@ impl ModelArch {
                 let flat = convs.flat_dim(self.obs_size);
                 emit(TensorName::new("encoder.fc.w"), &[feature_dim, flat], true);
                 emit(TensorName::new("encoder.fc.b"), &[feature_dim], true);
+                emit(TensorName::new("encoder.norm.w"), &[feature_dim], true);
+                emit(TensorName::new("encoder.norm.b"), &[feature_dim], true);
             }
             EncoderArch::ResNet18(resnet) => {
                 conv(&mut emit, TensorName::new("encoder.stem"), resnet.stem);
@@ -759,14 +768,18 @@ mod tests {
         assert_eq!(small[0].as_str(), "encoder.conv0.w");
         assert_eq!(small[5].as_str(), "encoder.conv2.b");
         assert_eq!(small[6].as_str(), "encoder.fc.w");
+        assert_eq!(small[8].as_str(), "encoder.norm.w");
     }
 
     #[test]
     fn small_decision_params_are_about_1_8_million() {
-        // conv 6144+32 + 32768+64 + 36864+64, fc 802816+256, embed 82*128, LSTM 4*256*(384+256+1),
-        // actor 81*257.
+        // conv 6144+32 + 32768+64 + 36864+64, fc 802816+256, norm 2*256, embed 82*128,
+        // LSTM 4*256*(384+256+1), actor 81*257.
         let n = ModelArch::new(Preset::Small, Variant::Byol).num_params(true);
-        assert_eq!(n, 6176 + 32832 + 36928 + 803072 + 10496 + 656384 + 20817);
+        assert_eq!(
+            n,
+            6176 + 32832 + 36928 + 803072 + 512 + 10496 + 656384 + 20817
+        );
     }
 
     #[test]

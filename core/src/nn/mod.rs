@@ -12,6 +12,7 @@ pub(crate) mod dot;
 pub(crate) mod elem;
 pub(crate) mod linear;
 pub(crate) mod lstm;
+pub(crate) mod norm;
 
 /// Run `$body` with `$e` bound to the element type of `$dtype` (`F16`, else `F32`).
 macro_rules! with_elem {

@@ -258,6 +258,17 @@ impl<'a> Reference<'a> {
         .into_iter()
         .map(|v| v.max(0.0))
         .collect::<Vec<_>>();
+        // Layer norm (f64 statistics: the textbook, not the kernel's summation order).
+        let n = z.len() as f64;
+        let mean = z.iter().map(|&v| v as f64).sum::<f64>() / n;
+        let var = z.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
+        let inv = 1.0 / (var + cawm_core::model::LAYER_NORM_EPS as f64).sqrt();
+        let (gw, gb) = (self.t("encoder.norm.w"), self.t("encoder.norm.b"));
+        let z: Vec<f32> = z
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| ((v as f64 - mean) * inv * gw[i] as f64 + gb[i] as f64) as f32)
+            .collect();
         let e_dim = self.arch.action_embed_dim;
         let e = &self.t("wm.action_embed.w")[self.prev * e_dim..(self.prev + 1) * e_dim];
         let input: Vec<f32> = z.iter().chain(e).chain(context).copied().collect();

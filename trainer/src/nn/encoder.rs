@@ -10,6 +10,17 @@ use cawm_core::model::{ConvLayer, EncoderArch};
 
 use super::resnet::{ResNet18, ResNet18Config};
 
+/// He initialization for layers followed by ReLU (gain sqrt 2 on fan-in, as CleanRL's
+/// `layer_init` keeps activations at unit scale). burn's default (PyTorch's Kaiming-uniform
+/// with a = sqrt 5) shrinks activations by about 3x per layer: the features `z` started near
+/// 0.01 and the encoder then grew them past 10, saturating the LSTM (`localize_probe` example).
+fn relu_init() -> burn::nn::Initializer {
+    burn::nn::Initializer::KaimingNormal {
+        gain: core::f64::consts::SQRT_2,
+        fan_out_only: false,
+    }
+}
+
 /// Configuration of a [`ConvEncoder`], built from the core's description.
 #[derive(Config, Debug)]
 pub struct ConvEncoderConfig {
@@ -22,13 +33,15 @@ pub struct ConvEncoderConfig {
     pub feature_dim: usize,
 }
 
-/// Conv + ReLU layers, flatten (`[channels, height, width]` order), linear, ReLU.
+/// Conv + ReLU layers, flatten (`[channels, height, width]` order), linear, ReLU, layer norm.
 #[derive(Module, Debug)]
 pub struct ConvEncoder {
     /// The convolutions (`encoder.conv{i}` in weight files).
     pub conv: Vec<Conv2d>,
     /// The projection to the feature size (`encoder.fc`).
     pub fc: Linear,
+    /// Layer norm of the features (`encoder.norm`, epsilon `cawm_core::model::LAYER_NORM_EPS`).
+    pub norm: burn::nn::LayerNorm,
 }
 
 impl ConvEncoderConfig {
@@ -63,11 +76,17 @@ impl ConvEncoderConfig {
                     .with_padding(PaddingConfig2d::Explicit(
                         padding, padding, padding, padding,
                     ))
+                    .with_initializer(relu_init())
                     .init(device)
             })
             .collect();
-        let fc = LinearConfig::new(self.flat_dim(), self.feature_dim).init(device);
-        ConvEncoder { conv, fc }
+        let fc = LinearConfig::new(self.flat_dim(), self.feature_dim)
+            .with_initializer(relu_init())
+            .init(device);
+        let norm = burn::nn::LayerNormConfig::new(self.feature_dim)
+            .with_epsilon(cawm_core::model::LAYER_NORM_EPS as f64)
+            .init(device);
+        ConvEncoder { conv, fc, norm }
     }
 }
 
@@ -84,7 +103,7 @@ impl ConvEncoder {
             x = relu(conv.forward(x));
         }
         let x: Tensor<2> = x.flatten(1, 3); // [batch, channels * height * width]
-        relu(self.fc.forward(x))
+        self.norm.forward(relu(self.fc.forward(x)))
     }
 }
 

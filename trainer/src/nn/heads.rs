@@ -14,9 +14,11 @@ pub struct PolicyHeadsConfig {
     /// Number of actions.
     #[config(default = "NUM_ACTIONS")]
     pub num_actions: usize,
-    /// Scale of the actor's initial weights (small: a near-uniform initial policy, as CleanRL's
-    /// orthogonal init with gain 0.01).
-    #[config(default = 0.01)]
+    /// Scale of the actor's initial weights. 1 is a plain fan-in init: the initial policy is
+    /// still near uniform because `b_t` starts small, and the encoder is not pushed to inflate
+    /// its features to reach the logits. CleanRL's 0.01 learned localization about 2x slower in
+    /// the supervised `localize_probe` example.
+    #[config(default = 1.0)]
     pub actor_init_scale: f64,
 }
 
