@@ -68,8 +68,36 @@
 //! | `wm.open_loop.w_ih`, `wm.open_loop.w_hh`, `wm.open_loop.b` | input `action_embed_dim` | no |
 //! | `wm.predictor.fc0.{w,b}`, `wm.predictor.fc1.{w,b}` | `[p, hidden]`, `[feature_dim, p]` | no |
 //!
-//! The EMA target encoder is a training device and never written. The context module of the
-//! `cawm` / `oracle` / `noise` variants adds its own tensors under `context.` (later layer).
+//! The EMA target encoder is a training device and never written.
+//!
+//! # The context module (`cawm`)
+//!
+//! [`ContextArch`] (from [`ModelArch::context`]) describes what turns the first observation
+//! `o_0` of an episode into `c_task`, once per episode:
+//!
+//! ```text
+//! o_0 [3, 84, 84] -> context encoder -> pooled feature p [context_dim]
+//!                 -> c_task = (p - mean(p)) / sqrt(var(p) + LAYER_NORM_EPS)   (no scale, no shift)
+//! ```
+//!
+//! - [`ContextEncoderArch::PooledConv`] (`tiny`, `small`): conv + ReLU layers, then the mean
+//!   over all spatial positions (global average pooling): `p[c] = mean_{y,x} relu(conv(..))[c, y, x]`.
+//!   Pooling forgets where in the glimpse things are, which is what a scene's identity needs.
+//! - [`ContextEncoderArch::ResNet18`] (`paper`): the ResNet-18 trunk of the encoder section,
+//!   pooled to 512.
+//!
+//! The parameter-free layer norm puts `c_task` at the unit scale of `z_t` (the oracle's embedding
+//! and the noise variant's draws are unit-scale too). For training only (never written), DINO
+//! adds the projector `Linear(context_dim, projector_hidden) -> BatchNorm -> ReLU ->
+//! Linear(projector_hidden, projector_out)`, an L2 normalization, and a prototype head (cosine
+//! similarity to `dino_num_prototypes` L2-normalized rows, no bias), and an EMA teacher copy of
+//! all three. The weight file of a `cawm` agent adds the context encoder's tensors, listed by
+//! [`ContextArch::for_each_tensor`]:
+//!
+//! | name | shape |
+//! |------|-------|
+//! | `context.encoder.conv{i}.w`, `context.encoder.conv{i}.b` | `[out, in, k, k]`, `[out]` (pooled conv) |
+//! | `context.encoder.stem.*`, `context.encoder.layer{l}.{j}.*` | as `encoder.*` of ResNet-18 (`paper`) |
 
 use crate::env::{NUM_ACTIONS, OBS_CHANNELS, OBS_SIZE};
 use core::fmt;
@@ -338,6 +366,170 @@ impl LstmArch {
     }
 }
 
+/// The encoder of the context module (see the module docs, "The context module").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ContextEncoderArch {
+    /// Conv + ReLU layers, then global average pooling: the pooled size is the last layer's
+    /// channels.
+    PooledConv {
+        /// The convolutions.
+        convs: ConvStack,
+    },
+    /// ResNet-18 with global average pooling (512).
+    ResNet18(ResNetArch),
+}
+
+impl ContextEncoderArch {
+    /// Size of the pooled feature (`context_dim`).
+    pub const fn pooled_dim(&self) -> usize {
+        match self {
+            ContextEncoderArch::PooledConv { convs } => convs.out_channels(),
+            ContextEncoderArch::ResNet18(resnet) => resnet.feature_dim(),
+        }
+    }
+}
+
+/// The context module of the `cawm` variant: the encoder that gives `c_task`, and the sizes of
+/// the DINO projector that trains it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct ContextArch {
+    /// The context encoder.
+    pub encoder: ContextEncoderArch,
+    /// Hidden size of the projector MLP (after BatchNorm and ReLU).
+    pub projector_hidden: usize,
+    /// Output size of the projector (the space of the prototypes).
+    pub projector_out: usize,
+}
+
+const TINY_CONTEXT_CONVS: ConvStack = ConvStack::new(
+    [
+        ConvLayer::new(OBS_CHANNELS, 8, 8, 4),
+        ConvLayer::new(8, 32, 4, 2),
+        ConvLayer::new(0, 0, 1, 1),
+        ConvLayer::new(0, 0, 1, 1),
+    ],
+    2,
+);
+
+const SMALL_CONTEXT_CONVS: ConvStack = ConvStack::new(
+    [
+        ConvLayer::new(OBS_CHANNELS, 32, 8, 4),
+        ConvLayer::new(32, 64, 4, 2),
+        ConvLayer::new(64, 256, 3, 1),
+        ConvLayer::new(0, 0, 1, 1),
+    ],
+    3,
+);
+
+impl ContextArch {
+    /// The context module of a preset.
+    ///
+    /// | preset | context encoder | pooled (`context_dim`) | projector |
+    /// |--------|-----------------|------------------------|-----------|
+    /// | `tiny` | 8x8/4 8, 4x4/2 32, mean over 9x9 | 32 | 32-64-32 |
+    /// | `small` | 8x8/4 32, 4x4/2 64, 3x3/1 256, mean over 7x7 | 256 | 256-512-256 |
+    /// | `paper` | ResNet-18, pooled | 512 | 512-1024-1024 (Appendix A) |
+    pub const fn new(preset: Preset) -> ContextArch {
+        match preset {
+            Preset::Tiny => ContextArch {
+                encoder: ContextEncoderArch::PooledConv {
+                    convs: TINY_CONTEXT_CONVS,
+                },
+                projector_hidden: 64,
+                projector_out: 32,
+            },
+            Preset::Small => ContextArch {
+                encoder: ContextEncoderArch::PooledConv {
+                    convs: SMALL_CONTEXT_CONVS,
+                },
+                projector_hidden: 512,
+                projector_out: 256,
+            },
+            Preset::Paper => ContextArch {
+                encoder: ContextEncoderArch::ResNet18(ResNetArch::RESNET18),
+                projector_hidden: 1024,
+                projector_out: 1024,
+            },
+        }
+    }
+
+    /// Size of `c_task`.
+    pub const fn context_dim(&self) -> usize {
+        self.encoder.pooled_dim()
+    }
+
+    /// The context encoder's tensors of a weight file (BatchNorm folded, as the encoder's), in
+    /// file order; every one is used at an episode start. No allocation.
+    pub fn for_each_tensor(&self, mut f: impl FnMut(&TensorSpec)) {
+        let mut emit = |name: TensorName, shape: &[usize]| {
+            let mut dims = [0; 4];
+            dims[..shape.len()].copy_from_slice(shape);
+            f(&TensorSpec {
+                name,
+                dims,
+                rank: shape.len(),
+                decision: true,
+            });
+        };
+        let mut conv = |base: TensorName, l: ConvLayer| {
+            let (o, i, k) = (l.out_channels, l.in_channels, l.kernel);
+            emit(base.join("w"), &[o, i, k, k]);
+            emit(base.join("b"), &[o]);
+        };
+        match self.encoder {
+            ContextEncoderArch::PooledConv { convs } => {
+                for (i, layer) in convs.layers().iter().enumerate() {
+                    conv(
+                        TensorName::new("context.encoder").join("conv").index(i),
+                        *layer,
+                    );
+                }
+            }
+            ContextEncoderArch::ResNet18(resnet) => {
+                resnet_convs(TensorName::new("context.encoder"), resnet, &mut conv)
+            }
+        }
+    }
+}
+
+/// Every convolution of a ResNet-18 under `prefix` (`stem`, `layer{l}.{j}.conv{1,2}`,
+/// `layer{l}.0.down`), in file order.
+fn resnet_convs(
+    prefix: TensorName,
+    resnet: ResNetArch,
+    conv: &mut dyn FnMut(TensorName, ConvLayer),
+) {
+    conv(prefix.join("stem"), resnet.stem);
+    let mut in_ch = resnet.stem.out_channels;
+    for stage in 0..4 {
+        let width = resnet.widths[stage];
+        for block in 0..resnet.blocks[stage] {
+            let base = prefix.join("layer").index(stage + 1).join("").index(block);
+            let stride = if stage > 0 && block == 0 { 2 } else { 1 };
+            let first = ConvLayer {
+                in_channels: in_ch,
+                out_channels: width,
+                kernel: 3,
+                stride,
+                padding: 1,
+            };
+            conv(base.join("conv1"), first);
+            let second = ConvLayer {
+                in_channels: width,
+                out_channels: width,
+                kernel: 3,
+                stride: 1,
+                padding: 1,
+            };
+            conv(base.join("conv2"), second);
+            if stride != 1 || in_ch != width {
+                conv(base.join("down"), ConvLayer::new(in_ch, width, 1, stride));
+            }
+            in_ch = width;
+        }
+    }
+}
+
 /// The whole agent: encoder, world model, policy heads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct ModelArch {
@@ -459,6 +651,15 @@ impl ModelArch {
     /// Size of `z_t`.
     pub const fn feature_dim(&self) -> usize {
         self.encoder.feature_dim()
+    }
+
+    /// The context module, for the variant that infers its context (`cawm`); `oracle` and
+    /// `noise` have a context of the same size (`context_dim`) from elsewhere.
+    pub const fn context(&self) -> Option<ContextArch> {
+        match self.variant {
+            Variant::Cawm => Some(ContextArch::new(self.preset)),
+            _ => None,
+        }
     }
 
     /// Rows of the action-embedding table: the actions plus the start token.
@@ -780,6 +981,48 @@ mod tests {
             n,
             6176 + 32832 + 36928 + 803072 + 512 + 10496 + 656384 + 20817
         );
+    }
+
+    #[test]
+    fn the_context_has_the_size_of_the_pooled_context_feature() {
+        for preset in Preset::ALL {
+            let ctx = ContextArch::new(preset);
+            for v in [Variant::Cawm, Variant::Oracle, Variant::Noise] {
+                assert_eq!(ModelArch::new(preset, v).context_dim, ctx.context_dim());
+            }
+            assert!(ModelArch::new(preset, Variant::Oracle).context().is_none());
+            assert_eq!(ModelArch::new(preset, Variant::Cawm).context(), Some(ctx));
+        }
+        let ContextEncoderArch::PooledConv { convs } = ContextArch::new(Preset::Small).encoder
+        else {
+            panic!("pooled conv")
+        };
+        assert_eq!((convs.out_size(84), convs.out_channels()), (7, 256));
+        let mut names = [TensorName::new(""); 64];
+        let mut n = 0;
+        ContextArch::new(Preset::Paper).for_each_tensor(|t| {
+            names[n] = t.name;
+            n += 1;
+        });
+        assert_eq!(names[0].as_str(), "context.encoder.stem.w");
+        let has = |s: &str| names[..n].iter().any(|x| x.as_str() == s);
+        assert!(has("context.encoder.layer4.1.conv2.b"));
+        assert!(has("context.encoder.layer2.0.down.w") && !has("context.encoder.layer1.0.down.w"));
+        let mut encoder = [[0usize; 4]; 64];
+        let mut m = 0;
+        ModelArch::new(Preset::Paper, Variant::Byol).for_each_tensor(|t| {
+            if t.name.as_str().starts_with("encoder.") {
+                encoder[m] = t.dims;
+                m += 1;
+            }
+        });
+        let mut context = [[0usize; 4]; 64];
+        let mut k = 0;
+        ContextArch::new(Preset::Paper).for_each_tensor(|t| {
+            context[k] = t.dims;
+            k += 1;
+        });
+        assert_eq!((m, &encoder[..m]), (k, &context[..k]));
     }
 
     #[test]

@@ -8,6 +8,6 @@
 pub mod arch;
 
 pub use arch::{
-    ConvLayer, ConvStack, EncoderArch, LAYER_NORM_EPS, LstmArch, MAX_CONV_LAYERS, ModelArch,
-    Preset, ResNetArch, START_TOKEN, TensorName, TensorSpec, Variant,
+    ContextArch, ContextEncoderArch, ConvLayer, ConvStack, EncoderArch, LAYER_NORM_EPS, LstmArch,
+    MAX_CONV_LAYERS, ModelArch, Preset, ResNetArch, START_TOKEN, TensorName, TensorSpec, Variant,
 };
