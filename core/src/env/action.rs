@@ -2,8 +2,11 @@
 
 use super::{Cell, EnvError};
 
+/// Offsets per axis (`-4 ..= 4`): the neighbourhood is `ACTION_SIDE` x `ACTION_SIDE`.
+pub const ACTION_SIDE: usize = 9;
+
 /// Number of actions (a 9x9 neighbourhood).
-pub const NUM_ACTIONS: usize = 81;
+pub const NUM_ACTIONS: usize = ACTION_SIDE * ACTION_SIDE;
 
 /// A saccade, valid by construction. Index `a <-> (dx, dy) = (a % 9 - 4, a / 9 - 4)`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]

@@ -18,7 +18,7 @@ pub mod schedule;
 #[cfg(feature = "alloc")]
 pub mod vector;
 
-pub use action::{Action, NUM_ACTIONS};
+pub use action::{ACTION_SIDE, Action, NUM_ACTIONS};
 pub use episode::{Episode, MAX_STEPS, Status, Step};
 pub use error::EnvError;
 pub use foveate::{OBS_CHANNELS, OBS_LEN, OBS_SIZE, Observation, Scene, foveate, hwc_to_chw_f32};

@@ -231,7 +231,14 @@ mod tests {
         for preset in [Preset::Tiny, Preset::Small] {
             let arch = ModelArch::new(preset, Variant::Byol);
             let agent = init_agent(&arch, &device);
-            assert_eq!(agent.num_params(), arch.num_params(false), "{preset}");
+            // The actor's factored terms (2 x [hidden, 9]) are folded into `policy.actor.w` at
+            // export, so they are the only trainer-only weights.
+            let factored = 2 * 9 * arch.lstm.hidden;
+            assert_eq!(
+                agent.num_params(),
+                arch.num_params(false) + factored,
+                "{preset}"
+            );
         }
     }
 
