@@ -21,7 +21,10 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(3000);
-    println!("preset precision   p50 us   p99 us   max us   (n = {runs})");
+    println!(
+        "kernel path {}; preset precision   p50 us   p99 us   max us   (n = {runs})",
+        cawm_core::KERNEL_PATH
+    );
     for preset in [Preset::Tiny, Preset::Small] {
         let arch = ModelArch::new(preset, Variant::Byol);
         for precision in [Precision::F32, Precision::F16] {

@@ -35,6 +35,7 @@ pub mod agent;
 pub mod env;
 pub mod model;
 pub(crate) mod nn;
+pub use nn::kernel::KERNEL_PATH;
 pub mod rng;
 pub mod weights;
 

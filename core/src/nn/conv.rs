@@ -1,14 +1,16 @@
 //! Convolution + bias + ReLU by rows of im2col patches.
 //!
 //! For each output row the patches of all its positions are gathered into the workspace
-//! (`[out_side, in * k * k]`, each patch in the weight's `[in, kh, kw]` order), then every output
-//! channel's weight row is dotted with four patches at a time. The first layer reads its patches
+//! (`[out_side, in * k * k]`, each patch in the weight's `[in, kh, kw]` order), then the row is
+//! computed in register tiles of `CONV_MR` output channels x `CONV_NR` positions (a GEMM of the
+//! weights `[out, in * k * k]` with the patches, see `nn::kernel`): each weight load serves
+//! `CONV_NR` patches and each patch load `CONV_MR` channels. The first layer reads its patches
 //! straight from the `u8` HWC image (scaled by 1/255 as `env::hwc_to_chw_f32` does), so the
 //! observation is never converted as a whole, and a scene can be read in place of its glimpse.
 
 use super::activation::relu;
-use super::dot::dotn;
 use super::elem::Elem;
+use super::kernel::{CONV_MR, CONV_NR, dot_tile};
 use super::with_elem;
 use crate::model::ConvLayer;
 use crate::weights::Tensor;
@@ -76,6 +78,18 @@ fn fill_patches(
             Input::Chw { data, side } => {
                 let (xa, xb) = valid_range(ix0, k, 0, side as isize);
                 let (ya, yb) = valid_range(iy0, k, 0, side as isize);
+                if (xa, xb, ya, yb) == (0, k, 0, k) {
+                    // Whole patch inside: fixed-size row copies for the presets' kernels.
+                    let at = (iy0 as usize) * side + ix0 as usize;
+                    let cin = layer.in_channels;
+                    match k {
+                        3 => chw_interior::<3>(patch, data, side, cin, at),
+                        4 => chw_interior::<4>(patch, data, side, cin, at),
+                        8 => chw_interior::<8>(patch, data, side, cin, at),
+                        _ => chw_interior_any(patch, data, side, cin, k, at),
+                    }
+                    continue;
+                }
                 for c in 0..layer.in_channels {
                     for ky in 0..k {
                         let dst = &mut patch[(c * k + ky) * k..(c * k + ky + 1) * k];
@@ -106,6 +120,17 @@ fn fill_patches(
                 let y_hi = (side as isize).min(height as isize - wy0);
                 let (xa, xb) = valid_range(ix0, k, (-wx0).max(0), x_hi);
                 let (ya, yb) = valid_range(iy0, k, (-wy0).max(0), y_hi);
+                if (xa, xb, ya, yb) == (0, k, 0, k) && layer.in_channels == 3 {
+                    // Whole patch inside the image: one pass over its RGB rows.
+                    let y = (wy0 + iy0) as usize;
+                    let x = (wx0 + ix0) as usize;
+                    match k {
+                        8 => rgb_interior::<8>(patch, pixels, width, y, x),
+                        4 => rgb_interior::<4>(patch, pixels, width, y, x),
+                        _ => rgb_interior_any(patch, pixels, width, k, y, x),
+                    }
+                    continue;
+                }
                 for c in 0..layer.in_channels {
                     for ky in 0..k {
                         let dst = &mut patch[(c * k + ky) * k..(c * k + ky + 1) * k];
@@ -126,6 +151,83 @@ fn fill_patches(
                         dst[xb..].fill(0.0);
                     }
                 }
+            }
+        }
+    }
+}
+
+/// A patch wholly inside a `[channels, side, side]` input, its top-left tap at plane offset
+/// `at`: `channels * K` row copies of `K` floats.
+#[inline(always)]
+fn chw_interior<const K: usize>(
+    patch: &mut [f32],
+    data: &[f32],
+    side: usize,
+    channels: usize,
+    at: usize,
+) {
+    for c in 0..channels {
+        for ky in 0..K {
+            let src = c * side * side + at + ky * side;
+            let dst = (c * K + ky) * K;
+            let row: &[f32; K] = data[src..src + K].try_into().unwrap_or(&[0.0; K]);
+            patch[dst..dst + K].copy_from_slice(row);
+        }
+    }
+}
+
+/// [`chw_interior`] for any kernel side.
+fn chw_interior_any(
+    patch: &mut [f32],
+    data: &[f32],
+    side: usize,
+    channels: usize,
+    k: usize,
+    at: usize,
+) {
+    for c in 0..channels {
+        for ky in 0..k {
+            let src = c * side * side + at + ky * side;
+            let dst = (c * k + ky) * k;
+            patch[dst..dst + k].copy_from_slice(&data[src..src + k]);
+        }
+    }
+}
+
+/// A `K x K` patch wholly inside an RGB image, top-left pixel `(x, y)`: each row's `3K` bytes
+/// read once and spread over the three channel rows, scaled by 1/255 as
+/// `env::hwc_to_chw_f32` does.
+#[inline(always)]
+fn rgb_interior<const K: usize>(
+    patch: &mut [f32],
+    pixels: &[u8],
+    width: usize,
+    y: usize,
+    x: usize,
+) {
+    for ky in 0..K {
+        let at = ((y + ky) * width + x) * 3;
+        let Some(src) = pixels.get(at..at + 3 * K) else {
+            return;
+        };
+        for c in 0..3 {
+            let dst = &mut patch[(c * K + ky) * K..(c * K + ky + 1) * K];
+            for j in 0..K {
+                dst[j] = src[3 * j + c] as f32 * (1.0 / 255.0);
+            }
+        }
+    }
+}
+
+/// [`rgb_interior`] for any kernel side.
+fn rgb_interior_any(patch: &mut [f32], pixels: &[u8], width: usize, k: usize, y: usize, x: usize) {
+    for ky in 0..k {
+        let at = ((y + ky) * width + x) * 3;
+        let src = &pixels[at..at + 3 * k];
+        for c in 0..3 {
+            let dst = &mut patch[(c * k + ky) * k..(c * k + ky + 1) * k];
+            for (j, d) in dst.iter_mut().enumerate() {
+                *d = src[3 * j + c] as f32 * (1.0 / 255.0);
             }
         }
     }
@@ -155,29 +257,83 @@ fn conv_e<E: Elem>(
     let os = layer.out_size(input.side());
     let kk = layer.in_channels * layer.kernel * layer.kernel;
     let patches = &mut patches[..os * kk];
+    let oc = layer.out_channels;
     for oy in 0..os {
         fill_patches(layer, input, oy, os, patches);
-        let patch = |ox: usize| &patches[ox * kk..(ox + 1) * kk];
-        for o in 0..layer.out_channels {
-            let wrow = &w[o * kk * E::SIZE..(o + 1) * kk * E::SIZE];
-            let bias = E::load(&b[o * E::SIZE..]);
-            let orow = &mut out[(o * os + oy) * os..(o * os + oy + 1) * os];
-            let mut ox = 0;
-            while ox + 4 <= os {
-                let r = dotn::<E, 8, 4>(
-                    wrow,
-                    [patch(ox), patch(ox + 1), patch(ox + 2), patch(ox + 3)],
-                );
-                for n in 0..4 {
-                    orow[ox + n] = relu(r[n] + bias);
+        let rows = Rows {
+            w,
+            b,
+            kk,
+            patches,
+            os,
+            oy,
+        };
+        let mut o = 0;
+        while o + CONV_MR <= oc {
+            rows.run::<E, CONV_MR>(o, out);
+            o += CONV_MR;
+        }
+        while o < oc {
+            rows.run::<E, 1>(o, out);
+            o += 1;
+        }
+    }
+}
+
+/// One output row of a convolution: the weights, and the patches of its `os` positions.
+struct Rows<'a> {
+    w: &'a [u8],
+    b: &'a [u8],
+    kk: usize,
+    patches: &'a [f32],
+    os: usize,
+    oy: usize,
+}
+
+impl Rows<'_> {
+    /// Output channels `o0..o0 + MR` at every position of the row, `CONV_NR` positions per
+    /// tile (then one smaller tile for the rest).
+    #[inline(always)]
+    fn run<E: Elem, const MR: usize>(&self, o0: usize, out: &mut [f32]) {
+        let row = self.kk * E::SIZE;
+        let w: [&[u8]; MR] = core::array::from_fn(|m| &self.w[(o0 + m) * row..(o0 + m + 1) * row]);
+        let bias: [f32; MR] = core::array::from_fn(|m| E::load(&self.b[(o0 + m) * E::SIZE..]));
+        let mut ox = 0;
+        while ox < self.os {
+            let left = self.os - ox;
+            ox += if left >= CONV_NR {
+                self.put::<E, MR, CONV_NR>(w, bias, o0, ox, out)
+            } else {
+                match left {
+                    1 => self.put::<E, MR, 1>(w, bias, o0, ox, out),
+                    2 => self.put::<E, MR, 2>(w, bias, o0, ox, out),
+                    _ => self.put::<E, MR, 3>(w, bias, o0, ox, out),
                 }
-                ox += 4;
-            }
-            while ox < os {
-                orow[ox] = relu(dotn::<E, 8, 1>(wrow, [patch(ox)])[0] + bias);
-                ox += 1;
+            };
+        }
+    }
+
+    /// One `MR x NR` tile at positions `ox..ox + NR`: bias, ReLU, stored; returns `NR`.
+    #[inline(always)]
+    fn put<E: Elem, const MR: usize, const NR: usize>(
+        &self,
+        w: [&[u8]; MR],
+        bias: [f32; MR],
+        o0: usize,
+        ox: usize,
+        out: &mut [f32],
+    ) -> usize {
+        let kk = self.kk;
+        let xs: [&[f32]; NR] =
+            core::array::from_fn(|n| &self.patches[(ox + n) * kk..(ox + n + 1) * kk]);
+        let r = dot_tile::<E, 8, MR, NR>(w, xs);
+        for m in 0..MR {
+            let at = ((o0 + m) * self.os + self.oy) * self.os + ox;
+            for n in 0..NR {
+                out[at + n] = relu(r[m][n] + bias[m]);
             }
         }
+        NR
     }
 }
 

@@ -1,4 +1,5 @@
-//! Dot products of a stored weight row with f32 activations: the inner loop of every layer.
+//! The portable dot products of a stored weight row with f32 activations (the inner loop of
+//! every layer where no SIMD path is built, see `nn::kernel`).
 
 use super::elem::Elem;
 
@@ -55,25 +56,10 @@ pub(crate) fn dotn<E: Elem, const L: usize, const N: usize>(w: &[u8], xs: [&[f32
     out
 }
 
-/// One dot product, 16 lanes (the linear layers).
-#[inline(always)]
-pub(crate) fn dot<E: Elem>(w: &[u8], x: &[f32]) -> f32 {
-    dotn::<E, 16, 1>(w, [x])[0]
-}
-
-/// The scalar reference: one accumulator, in index order.
-#[cfg(test)]
-pub(crate) fn dot_ref<E: Elem>(w: &[u8], x: &[f32]) -> f32 {
-    let mut s = 0.0;
-    for (i, &xi) in x.iter().enumerate() {
-        s += E::load(&w[i * E::SIZE..]) * xi;
-    }
-    s
-}
-
 #[cfg(test)]
 mod tests {
     use super::super::elem::{F16, F32};
+    use super::super::kernel::dot_ref;
     use super::*;
     use crate::rng::Rng;
 
@@ -100,8 +86,14 @@ mod tests {
             let scale = |n: usize| -> f32 { (0..len).map(|i| (w32[i] * x[n][i]).abs()).sum() };
             let r32 = dot_ref::<F32>(&b32, &x[0]);
             let r16 = dot_ref::<F16>(&b16, &x[0]);
-            assert!(close(dot::<F32>(&b32, &x[0]), r32, scale(0)), "len {len}");
-            assert!(close(dot::<F16>(&b16, &x[0]), r16, scale(0)), "len {len}");
+            assert!(
+                close(dotn::<F32, 16, 1>(&b32, [&x[0]])[0], r32, scale(0)),
+                "len {len}"
+            );
+            assert!(
+                close(dotn::<F16, 16, 1>(&b16, [&x[0]])[0], r16, scale(0)),
+                "len {len}"
+            );
             let four = dotn::<F32, 8, 4>(&b32, [&x[0], &x[1], &x[2], &x[3]]);
             for n in 0..4 {
                 let one = dotn::<F32, 8, 1>(&b32, [&x[n]])[0];

@@ -1,8 +1,8 @@
 //! Linear layers `y = W x + b` (`W` `[out, in]`), optionally followed by ReLU.
 
 use super::activation::relu;
-use super::dot::dot;
 use super::elem::Elem;
+use super::kernel::{MATVEC_MR, dot_tile};
 use super::with_elem;
 use crate::weights::Tensor;
 
@@ -13,9 +13,22 @@ pub(crate) fn linear(w: Tensor<'_>, b: Tensor<'_>, x: &[f32], y: &mut [f32], rel
 
 fn linear_e<E: Elem>(w: &[u8], b: &[u8], x: &[f32], y: &mut [f32], relu_after: bool) {
     let row = x.len() * E::SIZE;
-    for (r, (yr, wr)) in y.iter_mut().zip(w.chunks_exact(row)).enumerate() {
-        let v = dot::<E>(wr, x) + E::load(&b[r * E::SIZE..]);
-        *yr = if relu_after { relu(v) } else { v };
+    let finish = |v: f32| if relu_after { relu(v) } else { v };
+    let mut r = 0;
+    // `MATVEC_MR` rows per pass over `x`, then the remaining rows one by one.
+    while r + MATVEC_MR <= y.len() {
+        let rows: [&[u8]; MATVEC_MR] =
+            core::array::from_fn(|m| &w[(r + m) * row..(r + m + 1) * row]);
+        let t = dot_tile::<E, 16, MATVEC_MR, 1>(rows, [x]);
+        for m in 0..MATVEC_MR {
+            y[r + m] = finish(t[m][0] + E::load(&b[(r + m) * E::SIZE..]));
+        }
+        r += MATVEC_MR;
+    }
+    while r < y.len() {
+        let t = dot_tile::<E, 16, 1, 1>([&w[r * row..(r + 1) * row]], [x]);
+        y[r] = finish(t[0][0] + E::load(&b[r * E::SIZE..]));
+        r += 1;
     }
 }
 

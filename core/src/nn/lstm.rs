@@ -1,8 +1,8 @@
 //! The fused LSTM cell, gates in the order i, f, g, o (see `model::arch`).
 
 use super::activation::{sigmoid, tanh};
-use super::dot::dot;
 use super::elem::Elem;
+use super::kernel::{MATVEC_MR, dot_tile};
 use super::with_elem;
 use crate::weights::Tensor;
 
@@ -35,9 +35,26 @@ pub(crate) fn lstm_cell(
 
 fn gates_e<E: Elem>(w_ih: &[u8], w_hh: &[u8], b: &[u8], x: &[f32], h: &[f32], gates: &mut [f32]) {
     let (ri, rh) = (x.len() * E::SIZE, h.len() * E::SIZE);
-    for (r, g) in gates.iter_mut().enumerate() {
-        let a = dot::<E>(&w_ih[r * ri..(r + 1) * ri], x);
-        let bh = dot::<E>(&w_hh[r * rh..(r + 1) * rh], h);
-        *g = a + bh + E::load(&b[r * E::SIZE..]);
+    let mut r = 0;
+    // `MATVEC_MR` gate rows per pass over `x` and `h`, then the remaining rows one by one.
+    while r + MATVEC_MR <= gates.len() {
+        let a = dot_tile::<E, 16, MATVEC_MR, 1>(
+            core::array::from_fn(|m| &w_ih[(r + m) * ri..(r + m + 1) * ri]),
+            [x],
+        );
+        let bh = dot_tile::<E, 16, MATVEC_MR, 1>(
+            core::array::from_fn(|m| &w_hh[(r + m) * rh..(r + m + 1) * rh]),
+            [h],
+        );
+        for m in 0..MATVEC_MR {
+            gates[r + m] = a[m][0] + bh[m][0] + E::load(&b[(r + m) * E::SIZE..]);
+        }
+        r += MATVEC_MR;
+    }
+    while r < gates.len() {
+        let a = dot_tile::<E, 16, 1, 1>([&w_ih[r * ri..(r + 1) * ri]], [x]);
+        let bh = dot_tile::<E, 16, 1, 1>([&w_hh[r * rh..(r + 1) * rh]], [h]);
+        gates[r] = a[0][0] + bh[0][0] + E::load(&b[r * E::SIZE..]);
+        r += 1;
     }
 }

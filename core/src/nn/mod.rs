@@ -1,18 +1,24 @@
 //! The kernels of a decision: convolution, linear, LSTM cell, activations, on f32 activations
 //! with weights read straight from a file's bytes (`F32` or `F16`, f32 accumulation).
 //!
-//! Every kernel is portable Rust written so that the compiler vectorizes it (fixed-width lane
-//! accumulators, fixed reduction order, no fused multiply-add), so results are bit-identical run
-//! to run and across targets with IEEE f32. Explicit `core::arch` SIMD is not used yet; the scalar
-//! references below (`*_ref`, test-only) are what a SIMD kernel would be checked against.
+//! Every layer runs on one inner kernel, a register tile of dot products (`kernel`): explicit
+//! `core::arch` SIMD on x86_64 builds with AVX-512 or AVX2/FMA/F16C enabled (`simd`), else
+//! portable Rust written so that the compiler vectorizes it (fixed-width lane accumulators,
+//! fixed reduction order, no fused multiply-add). Each path gives bit-identical results run to
+//! run; the paths differ from one another in the last bits (see `kernel` for how much and how
+//! the shared tests check it).
 
 pub(crate) mod activation;
 pub(crate) mod conv;
+// The portable kernel is dead code in SIMD builds outside the tests (their yardstick).
+#[allow(dead_code)]
 pub(crate) mod dot;
 pub(crate) mod elem;
+pub(crate) mod kernel;
 pub(crate) mod linear;
 pub(crate) mod lstm;
 pub(crate) mod norm;
+pub(crate) mod simd;
 
 /// Run `$body` with `$e` bound to the element type of `$dtype` (`F16`, else `F32`).
 macro_rules! with_elem {

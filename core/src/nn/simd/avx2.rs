@@ -1,0 +1,74 @@
+//! AVX2 + FMA + F16C tile of dot products: 8 lanes, FMA accumulation, one accumulator per
+//! product.
+
+use super::checked_len;
+use crate::nn::elem::Elem;
+use core::arch::x86_64::*;
+
+/// 8 weights from `p` as f32: a plain load (`F32`) or 8 halves converted by `vcvtph2ps`.
+///
+/// # Safety
+///
+/// `p` points at `8 * E::SIZE` readable bytes.
+#[inline(always)]
+unsafe fn load_w<E: Elem>(p: *const u8) -> __m256 {
+    // SAFETY: the caller guarantees 8 elements readable at `p`; both loads are unaligned.
+    unsafe {
+        if E::SIZE == 2 {
+            _mm256_cvtph_ps(_mm_loadu_si128(p.cast()))
+        } else {
+            _mm256_loadu_ps(p.cast())
+        }
+    }
+}
+
+/// Sum of the 8 lanes in a fixed order (halves, then quarters, ...).
+#[inline(always)]
+fn reduce(v: __m256) -> f32 {
+    // SAFETY: register-only shuffles and adds (no memory access) of AVX and SSE3, which this
+    // module is only compiled with (`cfg(target_feature = "avx2")` implies both).
+    unsafe {
+        let q = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+        let e = _mm_add_ps(q, _mm_movehl_ps(q, q));
+        let s = _mm_add_ss(e, _mm_movehdup_ps(e));
+        _mm_cvtss_f32(s)
+    }
+}
+
+/// `out[m][n] = w[m] . xs[n]` (see `nn::kernel::dot_tile`): whole blocks of 8 by FMA into one
+/// vector accumulator per product, the fixed lane reduction, then the tail in index order.
+#[inline(always)]
+pub(crate) fn dot_tile<E: Elem, const MR: usize, const NR: usize>(
+    w: [&[u8]; MR],
+    xs: [&[f32]; NR],
+) -> [[f32; NR]; MR] {
+    let len = checked_len(&w, &xs, E::SIZE);
+    let blocks = len / 8;
+    // SAFETY: a register constant (AVX, enabled for this module).
+    let mut acc = [[unsafe { _mm256_setzero_ps() }; NR]; MR];
+    for b in 0..blocks {
+        // SAFETY: `b < len / 8`, so elements `8b..8b+8` are inside every `x` row (each `len`
+        // floats) and every weight row (at least `len * E::SIZE` bytes, checked above).
+        unsafe {
+            let xv: [__m256; NR] =
+                core::array::from_fn(|n| _mm256_loadu_ps(xs[n].as_ptr().add(b * 8)));
+            for m in 0..MR {
+                let wv = load_w::<E>(w[m].as_ptr().add(b * 8 * E::SIZE));
+                for n in 0..NR {
+                    acc[m][n] = _mm256_fmadd_ps(wv, xv[n], acc[m][n]);
+                }
+            }
+        }
+    }
+    let mut out = [[0.0f32; NR]; MR];
+    for m in 0..MR {
+        for n in 0..NR {
+            let mut s = reduce(acc[m][n]);
+            for i in blocks * 8..len {
+                s += E::load(&w[m][i * E::SIZE..]) * xs[n][i];
+            }
+            out[m][n] = s;
+        }
+    }
+    out
+}
