@@ -1,4 +1,8 @@
-//! A counting global allocator: loading may not allocate either, and deciding never does.
+//! Zero allocations: a counting global allocator (this test binary's own) shows that loading a
+//! weight file and every kind of decision (`decide`, `decide_sampled`, `step`, `step_sampled`,
+//! episode starts) allocate nothing, for every preset the core runs and every precision.
+//!
+//! To cover another precision (q8), add its files to [`cases`]: the checks are shared.
 
 mod common;
 
@@ -30,6 +34,14 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.alloc(layout) }
     }
 
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.with(|c| c.get()) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: `ptr` came from this allocator with `layout`; same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         // SAFETY: `ptr` came from `System.alloc` with this layout.
         unsafe { System.dealloc(ptr, layout) }
@@ -39,6 +51,7 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// `f()` and the number of allocations (and reallocations) it made on this thread.
 fn counted<T>(f: impl FnOnce() -> T) -> (T, usize) {
     let before = ALLOCATIONS.load(Ordering::Relaxed);
     COUNTING.with(|c| c.set(true));
@@ -47,31 +60,60 @@ fn counted<T>(f: impl FnOnce() -> T) -> (T, usize) {
     (out, ALLOCATIONS.load(Ordering::Relaxed) - before)
 }
 
-#[test]
-fn loading_and_deciding_allocate_nothing() {
-    for (preset, precision) in [
-        (Preset::Tiny, Precision::F32),
-        (Preset::Small, Precision::F16),
-    ] {
+/// Every (architecture, precision, file) the checks run on.
+fn cases() -> Vec<(ModelArch, Precision, Vec<u8>)> {
+    let mut out = Vec::new();
+    for preset in [Preset::Tiny, Preset::Small] {
         let arch = ModelArch::new(preset, Variant::Byol);
-        let file = common::valid_file(&arch, precision, 1);
-        let scene_px = common::test_scene(1);
+        for precision in [Precision::F32, Precision::F16] {
+            out.push((arch, precision, common::valid_file(&arch, precision, 1)));
+        }
+    }
+    out
+}
+
+#[test]
+fn loading_and_every_kind_of_decision_allocate_nothing() {
+    let (_, n) = counted(|| std::hint::black_box(Vec::<u8>::with_capacity(8)));
+    assert_eq!(n, 1, "the counter sees an allocation");
+    let scene_px = common::test_scene(1);
+    let scene = Scene::new(&scene_px).unwrap();
+    let obs = [90u8; OBS_LEN];
+    for (arch, precision, file) in cases() {
+        let case = format!("{} {}", arch.preset, precision.name());
         let mut ws = vec![0.0f32; workspace_len(&arch)];
         let (weights, n) = counted(|| Weights::from_bytes(&file).unwrap());
-        assert_eq!(n, 0, "allocations while loading");
+        assert_eq!(n, 0, "{case}: allocations while loading");
         let mut agent = Agent::new(weights, &mut ws).unwrap();
-        let scene = Scene::new(&scene_px).unwrap();
-        let obs = [90u8; OBS_LEN];
         let mut rng = Rng::seed(3);
+        let mut cell = Cell::new(10, 10).unwrap();
         let ((), n) = counted(|| {
-            let mut cell = Cell::new(10, 10).unwrap();
             agent.begin_episode(&obs).unwrap();
-            for _ in 0..25 {
-                agent.decide(&obs).unwrap();
-                agent.decide_sampled(&obs, &mut rng).unwrap();
-                cell = agent.step(&scene, cell).unwrap().apply(cell);
-            }
         });
-        assert_eq!(n, 0, "allocations while deciding ({preset})");
+        assert_eq!(n, 0, "{case}: allocations in begin_episode");
+        // Each kind of decision alone, 25 times (an episode's worth).
+        let kinds: [(&str, &mut dyn FnMut(&mut Agent<'_, '_>, &mut Cell)); 4] = [
+            ("decide", &mut |a, _| {
+                a.decide(&obs).unwrap();
+            }),
+            ("decide_sampled", &mut |a, _| {
+                a.decide_sampled(&obs, &mut rng).unwrap();
+            }),
+            ("step", &mut |a, c| {
+                *c = a.step(&scene, *c).unwrap().apply(*c);
+            }),
+            ("step_sampled", &mut |a, c| {
+                let mut r = Rng::seed(c.col() as u64);
+                *c = a.step_sampled(&scene, *c, &mut r).unwrap().apply(*c);
+            }),
+        ];
+        for (name, decide) in kinds {
+            let ((), n) = counted(|| {
+                for _ in 0..25 {
+                    decide(&mut agent, &mut cell);
+                }
+            });
+            assert_eq!(n, 0, "{case}: allocations in {name} (25 calls)");
+        }
     }
 }
