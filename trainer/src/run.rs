@@ -214,6 +214,17 @@ impl RunDir {
         Ok(run)
     }
 
+    /// An existing run folder, read only (nothing is created or written): for tools that read
+    /// a finished run, such as the export tool.
+    pub fn existing(root: &Path) -> Result<RunDir, RunError> {
+        if !root.is_dir() {
+            return Err(RunError::NotADir(root.to_path_buf()));
+        }
+        Ok(RunDir {
+            root: root.to_path_buf(),
+        })
+    }
+
     /// The folder.
     pub fn root(&self) -> &Path {
         &self.root

@@ -941,6 +941,56 @@ fn load_checkpoint(
     ))
 }
 
+/// The trained agent of a run folder (its newest checkpoint) or of one checkpoint file
+/// (`RUN/checkpoints/ckpt-*.bin`, with the run's `config.toml` two folders up), on a plain
+/// (inference) device, with the run's config and architecture: for the export tool. Every
+/// failure names the file and what was wrong.
+pub fn load_agent(path: &std::path::Path) -> Result<(TrainConfig, ModelArch, Agent), TrainError> {
+    let (root, ckpt) = if path.is_dir() {
+        (path.to_path_buf(), None)
+    } else if path.is_file() {
+        let root = path.parent().and_then(|p| p.parent()).ok_or_else(|| {
+            TrainError::Usage(format!("{}: not inside RUN/checkpoints/", path.display()))
+        })?;
+        (root.to_path_buf(), Some(path.to_path_buf()))
+    } else {
+        return Err(TrainError::Usage(format!(
+            "{}: no such run folder or checkpoint file",
+            path.display()
+        )));
+    };
+    let run = RunDir::existing(&root)?;
+    let config_path = run.config_path();
+    let text = std::fs::read_to_string(&config_path).map_err(|e| {
+        TrainError::Usage(format!(
+            "{}: not a cawm-train run (cannot read its config.toml: {e})",
+            config_path.display()
+        ))
+    })?;
+    let cfg = TrainConfig::from_toml(&text)
+        .map_err(|e| TrainError::Usage(format!("{}: {e}", config_path.display())))?;
+    let arch = ModelArch::new(cfg.preset()?, cfg.variant()?);
+    let (path, payload) = match ckpt {
+        Some(path) => {
+            let bytes = std::fs::read(&path)
+                .map_err(|e| TrainError::Usage(format!("{}: cannot read: {e}", path.display())))?;
+            let payload = crate::run::unframe_checkpoint(&path, &bytes)?.to_vec();
+            (path, payload)
+        }
+        None => match run.latest_checkpoint()? {
+            Some((_, path, payload)) => (path, payload),
+            None => {
+                return Err(TrainError::Usage(format!(
+                    "{}: the run has no checkpoint yet",
+                    run.checkpoints_dir().display()
+                )));
+            }
+        },
+    };
+    let (learner, _) = load_checkpoint(&path, &payload, &arch, &cfg, &Device::default())?;
+    Ok((cfg, arch, learner.agent))
+}
+
 // --- the command line ------------------------------------------------------------------------
 
 /// Arguments of `cawm-train train`.

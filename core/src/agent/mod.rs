@@ -180,6 +180,13 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         (&self.ws[l.h..l.c], &self.ws[l.c..l.gates])
     }
 
+    /// Make `action` the previous action `a_{t-1}` of the next decision (its embedding feeds
+    /// the LSTM) instead of the one this agent chose: for replaying a recorded trajectory
+    /// step by step (the export tool's parity check feeds burn's actions).
+    pub fn set_previous_action(&mut self, action: Action) {
+        self.prev_action = action.index();
+    }
+
     fn choose(&mut self, index: usize) -> Action {
         self.prev_action = index;
         // `index` < 81: the logits region has exactly `num_actions` (81) entries.

@@ -1,0 +1,110 @@
+//! A trained agent -> the bytes of its weight file at a precision, checked by the core's loader.
+
+use std::path::Path;
+
+use cawm_core::weights::{Precision, Unsupported, Weights, WeightsError, for_each_metadata};
+
+use crate::file::{StoredTensor, encode as encode_file};
+use crate::tensors::agent_tensors;
+use crate::{ExportError, NamedTensor, Trained};
+
+/// Observations of evaluation rollouts that q8 calibrates its activation scales on.
+pub const CALIBRATION_OBSERVATIONS: usize = 512;
+
+/// Metadata key (ignored by the core) naming the tool that wrote a file.
+pub const KEY_EXPORTER: &str = "exporter";
+/// Metadata key (ignored by the core) naming the run folder or checkpoint a file came from.
+pub const KEY_SOURCE: &str = "source";
+
+/// The metadata of a weight file: exactly the core's required keys and values
+/// ([`for_each_metadata`], in its order), then `extra` (keys the core ignores).
+pub fn metadata(
+    arch: &cawm_core::model::ModelArch,
+    precision: Precision,
+    extra: &[(&str, String)],
+) -> Vec<(String, String)> {
+    let mut meta = Vec::new();
+    for_each_metadata(arch, precision, |k, v| {
+        meta.push((k.to_string(), v.to_string()))
+    });
+    meta.extend(extra.iter().map(|(k, v)| (k.to_string(), v.clone())));
+    meta
+}
+
+/// The weight file of `trained` at `precision`. q8 calibrates on evaluation rollouts of the
+/// run's tasks (`manifest` overrides the config's task manifest). The result is checked by the
+/// core's loader before it is returned, so a file this gives is one the core accepts.
+pub fn encode(
+    trained: &Trained,
+    precision: Precision,
+    manifest: Option<&Path>,
+) -> Result<Vec<u8>, ExportError> {
+    let tensors = agent_tensors(&trained.agent, &trained.arch)
+        .map_err(|e| ExportError::file(&trained.source, e))?;
+    let stored = match precision {
+        Precision::F32 => tensors.iter().map(StoredTensor::f32).collect(),
+        Precision::F16 => tensors.iter().map(StoredTensor::f16).collect(),
+        Precision::Q8 => {
+            if !q8_available() {
+                return Err(ExportError::Q8NotYet);
+            }
+            let set = trained.task_set(manifest)?;
+            let calibration = crate::calibration::calibration_observations(
+                trained,
+                &set.tasks(),
+                CALIBRATION_OBSERVATIONS,
+            )?;
+            quantize_q8(trained, &tensors, &calibration)?
+        }
+    };
+    let extra = [
+        (
+            KEY_EXPORTER,
+            format!("cawm-export {}", env!("CARGO_PKG_VERSION")),
+        ),
+        (KEY_SOURCE, trained.source.display().to_string()),
+    ];
+    let bytes = encode_file(&stored, &metadata(&trained.arch, precision, &extra));
+    match Weights::from_bytes_for(&bytes, &trained.arch) {
+        Ok(_) => Ok(bytes),
+        // The core reads q8 once its integer kernels land; the file is still checked by them.
+        Err(WeightsError::Unsupported(Unsupported::Q8Precision)) => Ok(bytes),
+        Err(e) => Err(ExportError::Usage(format!(
+            "{}: the core refuses the {precision} file this export would write: {e}",
+            trained.source.display()
+        ))),
+    }
+}
+
+/// THE q8 CALL SITE. The int8 quantizer lives in `export/src/quantize.rs` (written beside the
+/// core's q8 kernels): when it lands, declare `pub mod quantize;` in `lib.rs` and return
+/// `quantize::quantize(&trained.arch, tensors, calibration)` here. `calibration` holds
+/// `calibration.len() / OBS_LEN` HWC u8 observations of evaluation rollouts
+/// ([`crate::calibration::calibration_observations`]).
+fn quantize_q8(
+    trained: &Trained,
+    tensors: &[NamedTensor],
+    calibration: &[u8],
+) -> Result<Vec<StoredTensor>, ExportError> {
+    let _ = (trained, tensors, calibration);
+    Err(ExportError::Q8NotYet)
+}
+
+/// Write `bytes` to `path` atomically (a temporary file beside it, then a rename).
+pub fn write(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
+        && !dir.is_dir()
+    {
+        return Err(ExportError::file(
+            path,
+            format!("cannot write: folder {} does not exist", dir.display()),
+        ));
+    }
+    cawm_trainer::run::write_atomic(path, bytes)
+        .map_err(|e| ExportError::Train(cawm_trainer::train::TrainError::Run(e)))
+}
+
+/// Whether this build has the q8 quantizer (see [`quantize_q8`]'s call site).
+pub fn q8_available() -> bool {
+    false
+}
