@@ -102,6 +102,53 @@ pub struct TrainConfig {
     #[serde(default)]
     pub diagnostic_shaping: f64,
 
+    // --- context module (DINO, `cawm`) and the other context sources --------------------------
+    /// DINO student temperature `tau_s` (DINO's default).
+    #[serde(default = "ctx::student_temp")]
+    pub dino_student_temp: f64,
+    /// DINO teacher temperature `tau_t` (sharpening; DINO's default).
+    #[serde(default = "ctx::teacher_temp")]
+    pub dino_teacher_temp: f64,
+    /// Momentum of the teacher's center (centering; DINO's default).
+    #[serde(default = "ctx::center_momentum")]
+    pub dino_center_momentum: f64,
+    /// Teacher EMA momentum at the first DINO step; it rises to 1 by a cosine over the run.
+    #[serde(default = "ctx::teacher_ema")]
+    pub dino_teacher_ema: f64,
+    /// Prototypes `K` of the DINO head.
+    #[serde(default = "ctx::num_prototypes")]
+    pub dino_num_prototypes: usize,
+    /// Weight of the DINO loss (the context module has its own optimizer, see `context_lr`).
+    #[serde(default = "ctx::one")]
+    pub dino_coef: f64,
+    /// DINO steps after each PPO update (each on `dino_batch_groups` groups of initial
+    /// observations from the context buffer).
+    #[serde(default = "ctx::steps_per_update")]
+    pub dino_steps_per_update: usize,
+    /// Groups (of `envs_per_task` initial observations each) per DINO step.
+    #[serde(default = "ctx::batch_groups")]
+    pub dino_batch_groups: usize,
+    /// Groups kept in the context buffer (the most recent rounds' groups; pairs stay in a group).
+    #[serde(default = "ctx::buffer_groups")]
+    pub dino_buffer_groups: usize,
+    /// Label-free DINO pretraining steps of the context module on random grid crops of the
+    /// training scenes before RL (0: none).
+    #[serde(default)]
+    pub dino_pretrain_steps: usize,
+    /// A safetensors file of context-encoder weights to start from (burn module paths, e.g.
+    /// `conv.0.weight`; PyTorch names are adapted); empty: none.
+    #[serde(default)]
+    pub context_weights: String,
+    /// AdamW learning rate of the context module (DINO) and of the oracle's task embedding.
+    #[serde(default = "ctx::lr")]
+    pub context_lr: f64,
+    /// `c_task` from the EMA teacher's encoder (DINO's better network); false: the student's.
+    #[serde(default = "ctx::yes")]
+    pub context_from_teacher: bool,
+    /// Held-out initial observations per task in each half (fit, test) of the context probe.
+    #[serde(default = "ctx::probe_starts")]
+    pub context_probe_starts: usize,
+
     // --- evaluation (DESIGN.md protocol) -----------------------------------------------------
     /// Evaluate every this many training episodes (the paper: 10).
     pub eval_every_episodes: u64,
@@ -164,6 +211,20 @@ impl TrainConfig {
             reward_norm_ema: 0.99,
             wm_coef: 1.0,
             diagnostic_shaping: 0.0,
+            dino_student_temp: ctx::student_temp(),
+            dino_teacher_temp: ctx::teacher_temp(),
+            dino_center_momentum: ctx::center_momentum(),
+            dino_teacher_ema: ctx::teacher_ema(),
+            dino_num_prototypes: ctx::num_prototypes(),
+            dino_coef: ctx::one(),
+            dino_steps_per_update: ctx::steps_per_update(),
+            dino_batch_groups: ctx::batch_groups(),
+            dino_buffer_groups: ctx::buffer_groups(),
+            dino_pretrain_steps: 0,
+            context_weights: String::new(),
+            context_lr: ctx::lr(),
+            context_from_teacher: ctx::yes(),
+            context_probe_starts: ctx::probe_starts(),
             eval_every_episodes: 10,
             eval_starts_per_task: eval_starts,
             eval_min_episodes: default_eval_min_episodes(),
@@ -231,6 +292,17 @@ impl TrainConfig {
                 "cawm needs at least 2 episodes per task for DINO pairs",
             ));
         }
+        positive("dino_num_prototypes", self.dino_num_prototypes as u64)?;
+        positive("dino_batch_groups", self.dino_batch_groups as u64)?;
+        positive("dino_buffer_groups", self.dino_buffer_groups as u64)?;
+        positive("context_probe_starts", self.context_probe_starts as u64)?;
+        if !self.context_weights.is_empty() && self.variant()? != Variant::Cawm {
+            return Err(bad(
+                "context_weights",
+                &self.context_weights,
+                "only the cawm variant has a context encoder",
+            ));
+        }
         if !self.minibatch_steps.is_multiple_of(self.seq_len) {
             return Err(bad(
                 "minibatch_steps",
@@ -248,6 +320,9 @@ impl TrainConfig {
         for (field, v) in [
             ("learning_rate", self.learning_rate),
             ("clip_coef", self.clip_coef),
+            ("dino_student_temp", self.dino_student_temp),
+            ("dino_teacher_temp", self.dino_teacher_temp),
+            ("context_lr", self.context_lr),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(bad(field, v, "must be a finite number above 0"));
@@ -262,6 +337,7 @@ impl TrainConfig {
             ("intrinsic_coef", self.intrinsic_coef),
             ("wm_coef", self.wm_coef),
             ("diagnostic_shaping", self.diagnostic_shaping),
+            ("dino_coef", self.dino_coef),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(bad(field, v, "must be a finite number, 0 or above"));
@@ -272,6 +348,8 @@ impl TrainConfig {
             ("gae_lambda", self.gae_lambda),
             ("target_ema", self.target_ema),
             ("reward_norm_ema", self.reward_norm_ema),
+            ("dino_center_momentum", self.dino_center_momentum),
+            ("dino_teacher_ema", self.dino_teacher_ema),
         ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(bad(field, v, "must lie in [0, 1]"));
@@ -330,6 +408,46 @@ impl TrainConfig {
 
 fn default_eval_min_episodes() -> usize {
     40
+}
+
+/// Defaults of the context fields (also for configs written before they existed).
+mod ctx {
+    pub fn student_temp() -> f64 {
+        0.1
+    }
+    pub fn teacher_temp() -> f64 {
+        0.04
+    }
+    pub fn center_momentum() -> f64 {
+        0.9
+    }
+    pub fn teacher_ema() -> f64 {
+        0.996
+    }
+    pub fn num_prototypes() -> usize {
+        64
+    }
+    pub fn one() -> f64 {
+        1.0
+    }
+    pub fn steps_per_update() -> usize {
+        8
+    }
+    pub fn batch_groups() -> usize {
+        8
+    }
+    pub fn buffer_groups() -> usize {
+        64
+    }
+    pub fn lr() -> f64 {
+        3e-4
+    }
+    pub fn yes() -> bool {
+        true
+    }
+    pub fn probe_starts() -> usize {
+        8
+    }
 }
 
 #[cfg(test)]

@@ -6,13 +6,17 @@
 
 pub mod byol;
 pub mod config;
+pub mod context;
+pub mod dino;
 pub mod evaluate;
 pub mod gae;
 pub mod grad;
 pub mod nn;
 pub mod plot;
 pub mod ppo;
+pub mod probe;
 pub mod render;
+pub mod replicate;
 pub mod rollout;
 pub mod run;
 pub mod scanpath;

@@ -8,7 +8,7 @@ use std::error::Error;
 use std::io::{self, Write};
 use std::process::ExitCode;
 
-use cawm_trainer::{render, scanpath, train};
+use cawm_trainer::{render, replicate, scanpath, train};
 use clap::{Parser, Subcommand};
 
 /// CaWM-rs: context-aware world models on the Multi-FoE gaze-search benchmark.
@@ -29,6 +29,9 @@ enum Command {
     Render(render::RenderArgs),
     /// Train an agent (BYOL-Explore world model + recurrent PPO) into a run folder.
     Train(train::TrainArgs),
+    /// Run the paper's experiment: variants x seeds of `train` in parallel, then the summary
+    /// and figures in --out (resumable).
+    Replicate(replicate::ReplicateArgs),
 }
 
 fn main() -> ExitCode {
@@ -42,6 +45,9 @@ fn main() -> ExitCode {
         Command::Scanpath(args) => scanpath::scanpath_command(args, &mut out).map_err(Into::into),
         Command::Render(args) => render::run(args, &mut err).map_err(Into::into),
         Command::Train(args) => train::run(args, &mut err).map_err(Into::into),
+        Command::Replicate(args) => replicate::run(args, &mut err)
+            .map(|_| ())
+            .map_err(Into::into),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -161,6 +161,138 @@ fn draw_panel(
     Ok(())
 }
 
+/// One bar: a label, a value and an optional 95% CI half-width (drawn as an error bar).
+#[derive(Clone, Debug)]
+pub struct Bar {
+    /// Label under the bar.
+    pub label: String,
+    /// Height.
+    pub value: f64,
+    /// Half-width of the error bar.
+    pub ci95: Option<f64>,
+}
+
+/// One panel of a bar figure.
+#[derive(Clone, Debug)]
+pub struct BarPanel {
+    /// Title above the panel.
+    pub title: String,
+    /// Y-axis label.
+    pub y_label: String,
+    /// Y range.
+    pub y_range: (f64, f64),
+    /// The bars, left to right.
+    pub bars: Vec<Bar>,
+    /// Reference lines.
+    pub references: Vec<Reference>,
+}
+
+/// Draw bar panels side by side into a PNG at `path` (written atomically).
+pub fn bar_panels(path: &Path, title: &str, panels: &[BarPanel]) -> Result<(), RunError> {
+    register_font();
+    let (w, h) = (560 * panels.len().max(1) as u32, 480u32);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    let plot_err = |e: String| RunError::Io {
+        path: path.to_path_buf(),
+        what: "cannot draw plot",
+        source: std::io::Error::other(e),
+    };
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| plot_err(e.to_string()))?;
+        let root = root
+            .titled(title, ("sans-serif", 22))
+            .map_err(|e| plot_err(e.to_string()))?;
+        let areas = root.split_evenly((1, panels.len().max(1)));
+        for (panel, area) in panels.iter().zip(areas.iter()) {
+            draw_bar_panel(area, panel).map_err(plot_err)?;
+        }
+        root.present().map_err(|e| plot_err(e.to_string()))?;
+    }
+    let img = image::RgbImage::from_raw(w, h, buf).expect("buffer sized w*h*3");
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .map_err(|e| plot_err(e.to_string()))?;
+    write_atomic(path, &png)
+}
+
+fn draw_bar_panel(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    p: &BarPanel,
+) -> Result<(), String> {
+    let n = p.bars.len().max(1);
+    let labels: Vec<String> = p.bars.iter().map(|b| b.label.clone()).collect();
+    let mut chart = ChartBuilder::on(area)
+        .caption(&p.title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(56)
+        .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), p.y_range.0..p.y_range.1)
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(n)
+        .x_label_formatter(&|x| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 {
+                labels.get(i as usize).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc(&p.y_label)
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for (i, b) in p.bars.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let x = i as f64;
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(x - 0.3, p.y_range.0), (x + 0.3, b.value)],
+                colour.mix(0.8).filled(),
+            )))
+            .map_err(|e| e.to_string())?;
+        if let Some(c) = b.ci95 {
+            let style = ShapeStyle::from(BLACK).stroke_width(2);
+            let (lo, hi) = (b.value - c, b.value + c);
+            chart
+                .draw_series([
+                    PathElement::new([(x, lo), (x, hi)], style),
+                    PathElement::new([(x - 0.08, lo), (x + 0.08, lo)], style),
+                    PathElement::new([(x - 0.08, hi), (x + 0.08, hi)], style),
+                ])
+                .map_err(|e| e.to_string())?;
+        }
+    }
+    for (i, r) in p.references.iter().enumerate() {
+        let colour = REF_COLOURS[i % REF_COLOURS.len()];
+        let style = ShapeStyle::from(colour).stroke_width(1);
+        chart
+            .draw_series(DashedLineSeries::new(
+                [(-0.5, r.value), (n as f64 - 0.5, r.value)],
+                6,
+                4,
+                style,
+            ))
+            .map_err(|e| e.to_string())?
+            .label(format!("{} ({:.2})", r.label, r.value))
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], style));
+    }
+    if !p.references.is_empty() {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(200, 200, 200))
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font(("sans-serif", 13))
+            .draw()
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
 /// The standard learning-curve figure of a run: success rate and mean steps against episodes,
 /// with the random-policy and known-target references as dashed lines.
 pub fn learning_curve(
@@ -223,6 +355,32 @@ pub fn learning_curve(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bars_are_drawn_with_their_error_bars() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("bars.png");
+        let bar = |l: &str, v: f64| Bar {
+            label: l.into(),
+            value: v,
+            ci95: Some(0.05),
+        };
+        let panel = BarPanel {
+            title: "final".into(),
+            y_label: "success".into(),
+            y_range: (0.0, 1.0),
+            bars: vec![bar("cawm", 0.6), bar("byol", 0.3)],
+            references: vec![Reference {
+                label: "random".into(),
+                value: 0.11,
+            }],
+        };
+        bar_panels(&p, "test", &[panel]).unwrap();
+        let img = image::open(&p).unwrap().into_rgb8();
+        assert_eq!(img.dimensions(), (560, 480));
+        let coloured = img.pixels().filter(|px| px.0 != [255, 255, 255]).count();
+        assert!(coloured > 5000, "bars drawn ({coloured} px)");
+    }
 
     #[test]
     fn learning_curve_writes_a_png_with_ink_on_it() {

@@ -60,6 +60,9 @@ pub struct EpisodeRecord {
     /// Gaze cells `l_0 ..= l_L` (start, then after each step): for diagnostics and scanpath
     /// analysis, never an input of the agent.
     pub cells: Vec<Cell>,
+    /// `c_task` of the episode as the rollout fed it at every step (`context_dim` values;
+    /// empty for `byol`).
+    pub context: Vec<f32>,
 }
 
 impl EpisodeRecord {
@@ -86,7 +89,7 @@ pub struct RolloutModel<'a> {
     /// The plain device of `agent`.
     pub device: &'a Device,
     /// Context per slot, `[num_envs, context_dim]` row-major, or `None` (the `byol` variant).
-    /// CONTEXT HOOK: the next issue fills it (cawm: DINO feature of `o_0`; oracle; noise).
+    /// [`collect_round_with`] replaces it by the contexts it computes from each round's `o_0`.
     pub context: Option<&'a [f32]>,
 }
 
@@ -168,14 +171,42 @@ pub fn collect_round(
     model: &RolloutModel<'_>,
     rng: &mut Rng,
 ) -> Result<Vec<EpisodeRecord>, EnvError> {
+    let fixed = model.context.map(<[f32]>::to_vec);
+    collect_round_with(env, model, rng, &mut |_, _| fixed.clone())
+}
+
+/// Computes the context of a round's slots from their first observations and tasks (see
+/// [`collect_round_with`]).
+pub type ContextFn<'a> = dyn FnMut(&[u8], &[TaskId]) -> Option<Vec<f32>> + 'a;
+
+/// [`collect_round`] with the context of each slot computed once per round, after the reset,
+/// by `context_of(first observations (HWC, n * OBS_LEN), the slots' tasks)` (`[n, dim]`
+/// row-major, or `None`); the tasks are for the oracle variant only.
+pub fn collect_round_with(
+    env: &mut VecEnv<'_>,
+    model: &RolloutModel<'_>,
+    rng: &mut Rng,
+    context_of: &mut ContextFn<'_>,
+) -> Result<Vec<EpisodeRecord>, EnvError> {
     let n = env.num_envs();
     let mut obs = vec![0u8; n * OBS_LEN];
     env.reset_round(&mut obs)?;
+    let context = context_of(&obs, env.tasks());
+    let dim = context.as_ref().map_or(0, |c| c.len() / n.max(1));
+    let model = &RolloutModel {
+        agent: model.agent,
+        device: model.device,
+        context: context.as_deref(),
+    };
     let mut records: Vec<EpisodeRecord> = env
         .tasks()
         .iter()
-        .map(|&task| EpisodeRecord {
+        .enumerate()
+        .map(|(i, &task)| EpisodeRecord {
             task,
+            context: context
+                .as_ref()
+                .map_or(Vec::new(), |c| c[i * dim..(i + 1) * dim].to_vec()),
             obs: Vec::new(),
             actions: Vec::new(),
             logprobs: Vec::new(),
@@ -307,6 +338,11 @@ pub struct SeqBatch {
     pub wm_mask: Vec<f32>,
     /// EMA-target embeddings of the observations `[B, T, F]` (padding 0).
     pub target_z: Vec<f32>,
+    /// `c_task` of each sequence's episode at every step `[B, T, context_dim]` (padding 0;
+    /// empty for `byol`).
+    pub context: Vec<f32>,
+    /// True task of each sequence's episode `[B]`: the oracle variant's input, nothing else.
+    pub tasks: Vec<i64>,
     /// Closed-loop state before each sequence's first step `[B, hidden]` each.
     pub h0: Vec<f32>,
     /// See `h0`.
@@ -336,6 +372,7 @@ pub fn build_batch(
 ) -> SeqBatch {
     let (b, t_len, f) = (seqs.len(), seq_len, extra.feature_dim);
     let hidden = records.first().map_or(0, |r| r.h.len() / r.num_obs());
+    let cd = records.first().map_or(0, |r| r.context.len());
     let bt = b * t_len;
     let mut out = SeqBatch {
         batch: b,
@@ -351,6 +388,11 @@ pub fn build_batch(
         ppo_mask: vec![0.0; bt],
         wm_mask: Vec::new(),
         target_z: vec![0.0; bt * f],
+        context: vec![0.0; bt * cd],
+        tasks: seqs
+            .iter()
+            .map(|s| records[s.episode].task as i64)
+            .collect(),
         h0: vec![0.0; b * hidden],
         c0: vec![0.0; b * hidden],
     };
@@ -378,6 +420,7 @@ pub fn build_batch(
             out.old_values[i] = r.values[e];
             out.target_z[i * f..(i + 1) * f]
                 .copy_from_slice(&extra.target_z[s.episode][e * f..(e + 1) * f]);
+            out.context[i * cd..(i + 1) * cd].copy_from_slice(&r.context);
             if e < l {
                 out.actions[i] = r.actions[e] as i64;
                 out.old_logprobs[i] = r.logprobs[e];
@@ -409,6 +452,7 @@ mod tests {
             h: (0..=l).flat_map(|t| vec![t as f32; hidden]).collect(),
             c: (0..=l).flat_map(|t| vec![-(t as f32); hidden]).collect(),
             cells: vec![Cell::default(); l + 1],
+            context: vec![0.5, -(l as f32)],
         }
     }
 
@@ -475,6 +519,13 @@ mod tests {
         assert_eq!(row(&b.old_values, 1), [2.0, 2.5, 0.0, 0.0]);
         assert_eq!(row(&b.advantages, 1), [5.0, 0.0, 0.0, 0.0]);
         assert_eq!(row(&b.target_z, 1), [104.0, 105.0, 0.0, 0.0]);
+        // The episode's context at every real step, 0 at padding; the sequences' tasks.
+        assert_eq!(
+            &b.context[8..16],
+            &[0.5, -5.0, 0.5, -5.0, 0.0, 0.0, 0.0, 0.0]
+        );
+        assert_eq!(&b.context[16..20], &[0.5, -1.0, 0.5, -1.0]);
+        assert_eq!(b.tasks, [0, 0, 0]);
         // The second chunk starts from the state after observation 3; the others from zero.
         assert_eq!(b.h0, [0.0, 0.0, 3.0, 3.0, 0.0, 0.0]);
         assert_eq!(b.c0, [0.0, 0.0, -3.0, -3.0, 0.0, 0.0]);

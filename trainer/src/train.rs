@@ -17,6 +17,13 @@
 //!    with every piece of state, so a resumed run gives the same numbers);
 //! 6. the final evaluation (`final_eval_starts_per_task` per task) -> `final_eval.json`.
 //!
+//! The context `c_task` of every variant comes from one [`ContextLearner`] (`crate::context`):
+//! computed from each episode's `o_0` in the rollout (step 2) and the evaluations, fed to the
+//! LSTM at every step of the update (4), and trained after each update (DINO for `cawm`, after
+//! optional weights and pretraining before the first update; the oracle's embedding inside each
+//! minibatch step). The places are marked `CONTEXT HOOK`. Each evaluation also logs the context
+//! quality (`context/*` columns, `crate::probe`).
+//!
 //! Choices written down here:
 //! - The EMA-target embeddings of a whole update's observations are computed once, after the
 //!   rollout (with the target as it is then), and serve both the intrinsic reward and the BYOL
@@ -46,6 +53,7 @@ use crate::byol::{
     open_loop_valid_mask,
 };
 use crate::config::{ConfigError, TrainConfig};
+use crate::context::{ContextLearner, ContextMetrics, InferenceContext};
 use crate::evaluate::{EvalReport, Policy, References, evaluate};
 use crate::gae::{GaeInput, gae};
 use crate::grad::{clip_grad_norm, global_grad_norm};
@@ -53,8 +61,8 @@ use crate::nn::{Agent, Encoder, EncoderConfig, LstmSequence, LstmState, ema_copy
 use crate::nn::{encode_with, init_agent};
 use crate::ppo::{PpoBatch, PpoCoefs, ppo_loss};
 use crate::rollout::{
-    EpisodeRecord, EpisodeTargets, RolloutModel, argmax, build_batch, collect_round, sample_action,
-    sequences, step_batch, to_vec,
+    EpisodeRecord, EpisodeTargets, RolloutModel, argmax, build_batch, collect_round_with,
+    sample_action, sequences, step_batch, to_vec,
 };
 use crate::run::{
     MetricsRow, RunDir, RunError, decode_sections, encode_sections, write_atomic, write_metrics_csv,
@@ -171,6 +179,10 @@ pub struct FinalEval {
     pub per_task: Vec<crate::evaluate::TaskResult>,
     /// Random-policy and known-target references of the same tasks.
     pub references: References,
+    /// How the context encoder started (`cawm` only): `random` or `weights PATH`, and any
+    /// DINO pretraining.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub context_init: Option<String>,
 }
 
 /// Counters and generator states saved with a checkpoint (the `state` section, JSON).
@@ -188,16 +200,25 @@ struct Progress {
     last: UpdateMetrics,
     latest_success: Option<f64>,
     rows: Vec<MetricsRow>,
+    /// The last update's DINO figures (`context/*`).
+    #[serde(default)]
+    context_last: ContextMetrics,
 }
 
-/// The learner: online agent (autodiff), EMA target encoder, optimizer.
+/// The learner: online agent (autodiff), EMA target encoder, optimizer, context source.
 pub struct Learner {
     /// The online agent, on the autodiff device.
     pub agent: Agent,
     /// The EMA target encoder of the world model.
     pub target: Encoder,
     optim: ModuleOptimizer,
+    /// Where `c_task` comes from (`crate::context`), with its own optimizer.
+    pub context: ContextLearner,
 }
+
+/// Rows of the oracle variant's task-embedding table: manifests may hold at most this many
+/// tasks for `oracle` (checked before any work).
+pub const ORACLE_TABLE_ROWS: usize = 256;
 
 /// A freshly initialized learner for `arch` (seeds `device` with `cfg.seed`).
 pub fn fresh_learner(arch: &ModelArch, cfg: &TrainConfig, device: &Device) -> Learner {
@@ -210,34 +231,12 @@ pub fn fresh_learner(arch: &ModelArch, cfg: &TrainConfig, device: &Device) -> Le
     let optim = AdamWConfig::new()
         .with_weight_decay(cfg.weight_decay as f32)
         .init();
+    let context = ContextLearner::new(arch, cfg, ORACLE_TABLE_ROWS, device);
     Learner {
         agent,
         target,
         optim,
-    }
-}
-
-/// The context vectors of a round, one row per slot (`[num_envs, context_dim]`), or `None`.
-///
-/// CONTEXT HOOK for the next issue: `cawm` (the DINO encoder's pooled feature of each slot's
-/// `o_0`), `oracle` (a learned embedding of `tasks[i]`), `noise` (fresh Gaussian noise per
-/// episode). The `byol` variant has no context input.
-fn round_context(variant: Variant, _tasks: &[TaskId]) -> Option<Vec<f32>> {
-    match variant {
-        Variant::Byol => None,
-        // Refused before any work by `check_supported`.
-        Variant::Cawm | Variant::Oracle | Variant::Noise => None,
-    }
-}
-
-fn check_supported(variant: Variant) -> Result<(), TrainError> {
-    if variant == Variant::Byol {
-        Ok(())
-    } else {
-        Err(TrainError::Usage(format!(
-            "variant {}: the context module is not implemented yet; only `byol` trains",
-            variant.name()
-        )))
+        context,
     }
 }
 
@@ -250,7 +249,12 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
         .map_err(|e| TrainError::Assets(format!("{}: {e}", cfg.manifest.display())))?;
     cfg.validate(task_set.len())?;
     let variant = cfg.variant()?;
-    check_supported(variant)?;
+    if variant == Variant::Oracle && task_set.len() > ORACLE_TABLE_ROWS {
+        return Err(TrainError::Usage(format!(
+            "the oracle variant embeds at most {ORACLE_TABLE_ROWS} tasks; the manifest has {}",
+            task_set.len()
+        )));
+    }
     let arch = ModelArch::new(cfg.preset()?, variant);
     let run = RunDir::open(&opts.out, opts.resume)?;
     if opts.resume {
@@ -294,6 +298,7 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
         last: UpdateMetrics::default(),
         latest_success: None,
         rows: Vec::new(),
+        context_last: ContextMetrics::default(),
     };
     if opts.resume {
         if let Some((episodes, path, payload)) = run.latest_checkpoint()? {
@@ -304,6 +309,14 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
         } else {
             let _ = writeln!(log, "no checkpoint yet: starting from the beginning");
         }
+    }
+    if p.updates == 0 {
+        // Context weights and DINO pretraining, before RL (cawm only; part of the first
+        // checkpoint, so a resumed run does not repeat them).
+        learner
+            .context
+            .prepare(&tasks, &active, cfg, &device, log)
+            .map_err(TrainError::Usage)?;
     }
     let mut normalizer = IntrinsicRewardNormalizer::new(cfg.reward_norm_ema.min(0.999_999), 1e-8);
     normalizer.mean = p.normalizer[0];
@@ -333,14 +346,24 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
         let remaining = (cfg.total_episodes - p.episodes).div_ceil(cfg.num_envs as u64);
         let rounds = (cfg.rounds_per_update as u64).min(remaining) as usize;
         let mut records: Vec<EpisodeRecord> = Vec::with_capacity(rounds * cfg.num_envs);
+        // CONTEXT HOOK: c_task of each episode from its o_0 (crate::context), fixed per episode.
+        let rollout_context = learner.context.inference(cfg);
+        let mut noise = learner.context.noise_rng().map_or(Rng::seed(0), |r| *r);
         for _ in 0..rounds {
-            let context = round_context(variant, env.tasks());
             let model = RolloutModel {
                 agent: &rollout_agent,
                 device: &plain,
-                context: context.as_deref(),
+                context: None,
             };
-            records.extend(collect_round(&mut env, &model, &mut action_rng)?);
+            records.extend(collect_round_with(
+                &mut env,
+                &model,
+                &mut action_rng,
+                &mut |obs, slots| rollout_context.contexts(obs, slots, &mut noise, &plain),
+            )?);
+        }
+        if let Some(r) = learner.context.noise_rng() {
+            *r = noise;
         }
         let steps: usize = records.iter().map(EpisodeRecord::len).sum();
 
@@ -391,6 +414,8 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
                 break;
             }
         }
+        // CONTEXT HOOK: the context module learns from the update's initial observations.
+        p.context_last = learner.context.after_update(&records, &tasks, cfg, &device);
         let k = minibatches.max(1) as f64;
         let elapsed = started.elapsed().as_secs_f64();
         p.last = UpdateMetrics {
@@ -413,8 +438,10 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
 
         // --- 5. evaluation, metrics, curve; checkpoint ----------------------------------------
         if p.episodes / cfg.eval_every_episodes > before / cfg.eval_every_episodes {
+            let eval_context = learner.context.inference(cfg);
             let report = evaluate_agent(
                 &learner.agent.valid(),
+                &eval_context,
                 &tasks,
                 &active,
                 cfg.periodic_eval_starts(active.len()),
@@ -422,9 +449,16 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
                 p.episodes,
                 &plain,
             );
+            let quality = eval_context.quality(
+                &tasks,
+                &active,
+                cfg.context_probe_starts,
+                cfg.eval_seed,
+                &plain,
+            );
             p.latest_success = Some(report.success_rate);
             p.wall_s += started.elapsed().as_secs_f64();
-            p.rows.push(metrics_row(&p, &report));
+            p.rows.push(metrics_row(&p, &report, &quality));
             write_metrics_csv(&run.metrics_path(), &p.rows)?;
             draw_curve(&run, &p.rows, &references, cfg)?;
         } else {
@@ -456,6 +490,7 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
     // --- 6. the final evaluation ---------------------------------------------------------------
     let report = evaluate_agent(
         &learner.agent.valid(),
+        &learner.context.inference(cfg),
         &tasks,
         &active,
         cfg.final_eval_starts_per_task,
@@ -472,6 +507,7 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
         starts_per_task: cfg.final_eval_starts_per_task,
         per_task: report.per_task,
         references,
+        context_init: learner.context.init_description(),
     };
     let json = serde_json::to_string_pretty(&fin).expect("a FinalEval serializes");
     write_atomic(&run.final_eval_path(), json.as_bytes())?;
@@ -508,7 +544,8 @@ pub fn train_step(
         h: f2(&b.h0, h),
         c: f2(&b.c0, h),
     };
-    let context = None; // CONTEXT HOOK: [nb, t, context_dim] for the context variants.
+    // CONTEXT HOOK: [nb, t, context_dim]: stored (cawm, noise) or the oracle's embedding.
+    let context = l.context.batch_context(b, device);
     let actions = i2(&b.actions);
     let (out, _) = l.agent.forward(
         obs,
@@ -535,7 +572,9 @@ pub fn train_step(
     let mask = Tensor::<3>::from_data(TensorData::new(b.wm_mask.clone(), [nb, t, k]), device);
     let byol = byol_loss(normalized_l2(preds, open_loop_targets(z, k)), mask);
     let loss = ppo.loss.clone() + byol.clone().mul_scalar(cfg.wm_coef);
-    let grads = GradientsParams::from_grads(loss.backward(), &l.agent);
+    let mut raw = loss.backward();
+    l.context.after_backward(&mut raw, cfg); // CONTEXT HOOK: the oracle embedding's step
+    let grads = GradientsParams::from_module(&mut raw, &l.agent);
     let (grads, norm) = if cfg.max_grad_norm > 0.0 {
         clip_grad_norm(&l.agent, grads, cfg.max_grad_norm as f32)
     } else {
@@ -752,6 +791,8 @@ pub struct AgentPolicy<'a> {
     state: Option<LstmState>,
     prev: Vec<i64>,
     start: Vec<f32>,
+    source: Option<(&'a InferenceContext, Rng)>,
+    context: Option<Vec<f32>>,
 }
 
 impl<'a> AgentPolicy<'a> {
@@ -765,13 +806,27 @@ impl<'a> AgentPolicy<'a> {
             state: None,
             prev: Vec::new(),
             start: Vec::new(),
+            source: None,
+            context: None,
         }
+    }
+
+    /// The same policy with `c_task` from `source`, computed at each batch's start (noise
+    /// drawn from `noise`).
+    pub fn with_context(mut self, source: &'a InferenceContext, noise: Rng) -> Self {
+        self.source = Some((source, noise));
+        self
     }
 }
 
 impl Policy for AgentPolicy<'_> {
-    fn begin(&mut self, obs: &[u8], _tasks: &[TaskId]) {
+    fn begin(&mut self, obs: &[u8], tasks: &[TaskId]) {
         let n = obs.len() / OBS_LEN;
+        // CONTEXT HOOK (evaluation): c_task of every slot from its first observation.
+        self.context = match &mut self.source {
+            Some((source, noise)) => source.contexts(obs, tasks, noise, self.device),
+            None => None,
+        };
         self.state = None;
         self.prev = vec![START_TOKEN as i64; n];
         self.start = vec![1.0; n];
@@ -781,7 +836,7 @@ impl Policy for AgentPolicy<'_> {
         let model = RolloutModel {
             agent: self.agent,
             device: self.device,
-            context: None, // CONTEXT HOOK (evaluation)
+            context: self.context.as_deref(), // CONTEXT HOOK (evaluation)
         };
         let (logits, _, state) =
             step_batch(&model, obs, &self.prev, &self.start, self.state.take())
@@ -803,8 +858,10 @@ impl Policy for AgentPolicy<'_> {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn evaluate_agent(
     agent: &Agent,
+    context: &InferenceContext,
     tasks: &[Task<'_>],
     ids: &[TaskId],
     starts: usize,
@@ -813,11 +870,13 @@ fn evaluate_agent(
     device: &Device,
 ) -> EvalReport {
     let rng = Rng::stream(cfg.eval_seed ^ 0x5eed, salt);
-    let mut policy = AgentPolicy::new(agent, device, cfg.eval_sample, rng);
+    let noise = Rng::stream(cfg.eval_seed ^ 0x0015e, salt);
+    let mut policy =
+        AgentPolicy::new(agent, device, cfg.eval_sample, rng).with_context(context, noise);
     evaluate(tasks, ids, starts, cfg.eval_seed, &mut policy)
 }
 
-fn metrics_row(p: &Progress, r: &EvalReport) -> MetricsRow {
+fn metrics_row(p: &Progress, r: &EvalReport, quality: &ContextMetrics) -> MetricsRow {
     let mut row: MetricsRow = vec![
         ("episode".into(), p.episodes as f64),
         ("env_steps".into(), p.env_steps as f64),
@@ -830,6 +889,13 @@ fn metrics_row(p: &Progress, r: &EvalReport) -> MetricsRow {
         row.push((format!("eval/task{}_steps", t.task), t.mean_steps));
     }
     row.extend(p.last.columns().iter().map(|&(k, v)| (k.to_string(), v)));
+    let context = ContextMetrics {
+        probe_acc: quality.probe_acc,
+        nmi: quality.nmi,
+        prototypes_used: quality.prototypes_used,
+        ..p.context_last.clone()
+    };
+    row.extend(context.columns().iter().map(|&(k, v)| (k.to_string(), v)));
     row
 }
 
@@ -885,11 +951,13 @@ fn save_payload(l: &Learner, p: &Progress) -> Result<Vec<u8>, TrainError> {
         .map_err(|e| TrainError::Usage(format!("cannot serialize the optimizer: {e:?}")))?
         .to_vec();
     let state = serde_json::to_vec(p).expect("progress serializes");
+    let context = l.context.to_bytes().map_err(TrainError::Usage)?;
     Ok(encode_sections(&[
         ("agent", &agent),
         ("target", &target),
         ("optim", &optim),
         ("state", &state),
+        ("context", &context),
     ]))
 }
 
@@ -931,11 +999,18 @@ fn load_checkpoint(
         .map_err(|e| bad(format!("optimizer: {e:?}")))?;
     let p: Progress =
         serde_json::from_slice(&get("state")?).map_err(|e| bad(format!("state: {e}")))?;
+    let context = match get("context") {
+        Ok(bytes) => fresh.context.from_bytes(path, &bytes).map_err(bad)?,
+        // Checkpoints written before the context module: fine for `byol`, which has none.
+        Err(_) if matches!(fresh.context, ContextLearner::None) => ContextLearner::None,
+        Err(e) => return Err(e),
+    };
     Ok((
         Learner {
             agent,
             target,
             optim,
+            context,
         },
         p,
     ))
@@ -999,7 +1074,7 @@ pub struct TrainArgs {
     /// Network size preset: tiny, small or paper.
     #[arg(long, default_value = "small")]
     pub preset: String,
-    /// Variant: byol (cawm, oracle and noise come with the context module).
+    /// Variant: cawm (DINO context), byol (none), oracle (true task embedded) or noise.
     #[arg(long, default_value = "byol")]
     pub variant: String,
     /// Seed of everything random in the run.
@@ -1130,7 +1205,11 @@ mod tests {
 
     /// A tiny run: 2 tasks, 2 updates of 16 episodes, evaluation and checkpoint after each.
     fn tiny(out: PathBuf) -> TrainOptions {
-        let mut c = TrainConfig::new(Preset::Tiny, Variant::Byol);
+        tiny_variant(out, Variant::Byol)
+    }
+
+    fn tiny_variant(out: PathBuf, variant: Variant) -> TrainOptions {
+        let mut c = TrainConfig::new(Preset::Tiny, variant);
         c.manifest = manifest();
         c.tasks = vec![3, 5];
         c.total_episodes = 32;
@@ -1209,6 +1288,65 @@ mod tests {
     }
 
     #[test]
+    fn every_variant_trains_and_logs_its_context_and_cawm_resumes_exactly() {
+        let d = tempfile::tempdir().unwrap();
+        let mut sink = Vec::new();
+        let short = |name: &str, v: Variant| {
+            let mut o = tiny_variant(d.path().join(name), v);
+            o.config.total_episodes = 16;
+            o.config.rounds_per_update = 1;
+            o.config.update_epochs = 1;
+            o.config.eval_every_episodes = 8;
+            o.config.checkpoint_every_episodes = 8;
+            o.config.dino_steps_per_update = 2;
+            o.config.dino_batch_groups = 2;
+            o.config.context_probe_starts = 2;
+            o
+        };
+        for v in [Variant::Oracle, Variant::Noise] {
+            let o = short(v.name(), v);
+            let fin = train(&o, &mut sink).unwrap().unwrap();
+            assert_eq!(fin.episodes_trained, 16);
+            assert!(fin.context_init.is_none());
+            let csv = std::fs::read_to_string(o.out.join("metrics.csv")).unwrap();
+            let header = csv.lines().next().unwrap();
+            assert!(header.contains("context/probe_acc"), "{v}: {header}");
+            assert!(!header.contains("context/nmi"), "{v}: {header}");
+        }
+        // cawm, with 2 pretraining steps, interrupted after its first update and resumed.
+        let mut whole = short("cawm", Variant::Cawm);
+        whole.config.dino_pretrain_steps = 2;
+        let fin = train(&whole, &mut sink).unwrap().unwrap();
+        assert_eq!(
+            fin.context_init.as_deref(),
+            Some("random, DINO-pretrained 2 steps")
+        );
+        let csv = std::fs::read_to_string(whole.out.join("metrics.csv")).unwrap();
+        let header = csv.lines().next().unwrap();
+        for col in [
+            "context/dino_loss",
+            "context/probe_acc",
+            "context/nmi",
+            "context/prototypes_used",
+        ] {
+            assert!(header.contains(col), "{col}: {header}");
+        }
+        let mut part = short("cawm-part", Variant::Cawm);
+        part.config.dino_pretrain_steps = 2;
+        part.stop_after_episodes = Some(8);
+        assert!(train(&part, &mut sink).unwrap().is_none());
+        part.stop_after_episodes = None;
+        part.resume = true;
+        train(&part, &mut sink).unwrap().unwrap();
+        assert_eq!(final_json(&part.out), final_json(&whole.out));
+        // byol has no context columns.
+        let o = short("byol", Variant::Byol);
+        train(&o, &mut sink).unwrap().unwrap();
+        let csv = std::fs::read_to_string(o.out.join("metrics.csv")).unwrap();
+        assert!(!csv.lines().next().unwrap().contains("context/"));
+    }
+
+    #[test]
     fn a_checkpoint_restores_identical_outputs_and_damage_is_refused() {
         let d = tempfile::tempdir().unwrap();
         let opts = tiny(d.path().join("r"));
@@ -1242,6 +1380,7 @@ mod tests {
             last: UpdateMetrics::default(),
             latest_success: Some(0.5),
             rows: vec![vec![("episode".into(), 8.0)]],
+            context_last: ContextMetrics::default(),
         };
         let run = RunDir::open(&opts.out, false).unwrap();
         let payload = save_payload(&l, &p).unwrap();

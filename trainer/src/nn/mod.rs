@@ -10,6 +10,7 @@
 
 pub mod action_embed;
 pub mod agent;
+pub mod context;
 pub mod ema;
 pub mod encoder;
 pub mod heads;

@@ -1,0 +1,922 @@
+//! Where `c_task` comes from, for every variant, through one code path: the training loop asks
+//! a [`ContextLearner`] for the context of each round's episodes, for the context of each
+//! minibatch, and lets it learn after each PPO update; only the source differs.
+//!
+//! | variant | `c_task` of an episode | trained by |
+//! |---------|------------------------|------------|
+//! | `cawm` | `context_of(pooled teacher encoder(o_0))` (`nn::context`) | the DINO loss only (`dino`) |
+//! | `oracle` | learned embedding of the true task id | the PPO + BYOL loss (through the LSTM) |
+//! | `noise` | fresh standard Gaussian draw per episode (seeded, checkpointed) | nothing |
+//! | `byol` | none (`context_dim` 0) | - |
+//!
+//! Choices written down here:
+//! - **`c_task` is detached from the RL and world-model losses** for `cawm`: the paper trains the
+//!   context module with the DINO loss; letting PPO's gradients into the context encoder would
+//!   make it a second, task-supervised encoder and blur what the experiment measures. Each
+//!   episode's context is computed once, at its start, by the rollout, stored with the episode
+//!   and fed unchanged to every step of the update, so the update sees exactly what the rollout
+//!   saw (old log-probabilities stay exact). The oracle's embedding, by contrast, has no other
+//!   training signal: it is recomputed with gradients in each minibatch.
+//! - `c_task` comes from the EMA teacher's encoder (`context_from_teacher`, DINO's evaluation
+//!   network, and the slower-moving one, so the LSTM sees a stabler input); false: the student.
+//! - DINO learns after each PPO update: the update's groups of initial observations enter a
+//!   buffer of the last `dino_buffer_groups` groups, and `dino_steps_per_update` steps each draw
+//!   `dino_batch_groups` groups from it. Several groups per batch matter: BatchNorm statistics
+//!   over one task's images would normalize the task away. The buffer keeps each `o_0` as its
+//!   (scene, start cell) pixel address and re-renders it (21 KB of pixels per image would not fit
+//!   a checkpoint); the scene index only renders pixels and never reaches the module.
+//! - Rollouts and evaluations use `valid()` copies: BatchNorm running statistics change only in
+//!   DINO steps (student: batch statistics; teacher: its EMA and its own batch statistics).
+
+use std::collections::VecDeque;
+use std::path::Path;
+
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::store::{ModuleRecord, ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore};
+use burn::tensor::Gradients;
+use burn::tensor::{Bytes, Device, Int, Tensor, TensorData};
+use cawm_core::env::{
+    Cell, NUM_CELLS, OBS_LEN, Observation, Task, TaskId, foveate, hwc_to_chw_f32,
+};
+use cawm_core::model::{ModelArch, Variant};
+use cawm_core::rng::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::TrainConfig;
+use crate::dino::{batch_loss, teacher_momentum, update_center};
+use crate::grad::clip_grad_norm;
+use crate::nn::context::{DinoNet, DinoNetConfig, OracleEmbedding, context_of};
+use crate::nn::{ema_copy, ema_update};
+use crate::probe::{argmax_rows, distinct, nearest_centroid_accuracy, nmi};
+use crate::rollout::{EpisodeRecord, SeqBatch, to_vec};
+use crate::run::{decode_sections, encode_sections};
+
+/// One initial observation by its pixel address: the scene it was rendered from and the cell.
+pub type Glimpse = (TaskId, Cell);
+
+/// A standard normal draw (Box-Muller on two uniform draws of `rng`).
+pub fn gaussian(rng: &mut Rng) -> f32 {
+    let u1 = (rng.next_f32() as f64).max(1e-12);
+    let u2 = rng.next_f32() as f64;
+    ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
+}
+
+/// Render glimpses as CHW `f32` observations, `[n, 3, 84, 84]`.
+pub fn render(glimpses: &[Glimpse], tasks: &[Task<'_>], device: &Device) -> Tensor<4> {
+    let n = glimpses.len();
+    let mut hwc = vec![0u8; n * OBS_LEN];
+    for (o, &(t, cell)) in hwc.chunks_exact_mut(OBS_LEN).zip(glimpses) {
+        let o: &mut Observation = o.try_into().expect("OBS_LEN bytes");
+        foveate(&tasks[t as usize].scene, cell, o);
+    }
+    hwc_obs(&hwc, device)
+}
+
+fn hwc_obs(hwc: &[u8], device: &Device) -> Tensor<4> {
+    let n = hwc.len() / OBS_LEN;
+    let mut chw = vec![0.0f32; hwc.len()];
+    hwc_to_chw_f32(hwc, &mut chw).expect("whole observations");
+    Tensor::from_data(TensorData::new(chw, [n, 3, 84, 84]), device)
+}
+
+/// The context source of a run, with everything it learns and its optimizer.
+pub enum ContextLearner {
+    /// `byol`: no context.
+    None,
+    /// `cawm`: the DINO context module.
+    Dino(Box<DinoLearner>),
+    /// `oracle`: a learned embedding of the true task id.
+    Oracle {
+        /// The embedding table (one row per task of the manifest).
+        embed: OracleEmbedding,
+        /// Its AdamW.
+        optim: ModuleOptimizer,
+    },
+    /// `noise`: fresh Gaussian noise per episode.
+    Noise {
+        /// Size of `c_task`.
+        dim: usize,
+        /// The noise stream of the rollouts (checkpointed).
+        rng: Rng,
+    },
+}
+
+/// The `cawm` context module in training.
+pub struct DinoLearner {
+    /// The student (trained by the DINO loss).
+    pub student: DinoNet,
+    /// The EMA teacher (no gradient).
+    pub teacher: DinoNet,
+    /// The teacher's center, `K` values.
+    pub center: Vec<f32>,
+    optim: ModuleOptimizer,
+    /// DINO steps taken (the teacher schedule's position).
+    pub steps: u64,
+    /// DINO steps of the whole run (pretraining included): the schedule's length.
+    pub total_steps: u64,
+    /// The most recent groups of initial observations.
+    pub buffer: VecDeque<Vec<Glimpse>>,
+    /// Draws of the buffer's groups and of the pretraining crops.
+    pub rng: Rng,
+    /// How the context encoder started (`random`, `weights PATH`) and any pretraining, for the
+    /// run's `final_eval.json`.
+    pub init: String,
+}
+
+/// A `valid()` (inference) copy of a context source, for rollouts and evaluations.
+#[allow(clippy::large_enum_variant)] // one per rollout round: the size difference costs nothing
+pub enum InferenceContext {
+    /// No context.
+    None,
+    /// The encoder that gives `c_task` (teacher or student) and the teacher (prototypes).
+    Dino {
+        /// The network whose pooled feature is `c_task`.
+        context: DinoNet,
+        /// The teacher, for prototype assignments.
+        teacher: DinoNet,
+    },
+    /// The oracle's embedding.
+    Oracle(OracleEmbedding),
+    /// Gaussian noise of this size.
+    Noise(usize),
+}
+
+/// Per-update DINO figures and per-evaluation context quality (`context/*` columns).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ContextMetrics {
+    /// `context/dino_loss`: mean DINO loss of the update's steps.
+    pub dino_loss: Option<f64>,
+    /// `context/teacher_momentum` after the update.
+    pub teacher_momentum: Option<f64>,
+    /// `context/probe_acc`: nearest-centroid accuracy of `c_task` on held-out `o_0`.
+    pub probe_acc: Option<f64>,
+    /// `context/nmi`: NMI of the teacher's prototype assignment and the true task.
+    pub nmi: Option<f64>,
+    /// `context/prototypes_used`: distinct prototypes assigned on the probe set.
+    pub prototypes_used: Option<f64>,
+}
+
+impl ContextMetrics {
+    /// The columns present for this variant, in a fixed order.
+    pub fn columns(&self) -> Vec<(&'static str, f64)> {
+        [
+            ("context/dino_loss", self.dino_loss),
+            ("context/teacher_momentum", self.teacher_momentum),
+            ("context/probe_acc", self.probe_acc),
+            ("context/nmi", self.nmi),
+            ("context/prototypes_used", self.prototypes_used),
+        ]
+        .into_iter()
+        .filter_map(|(k, v)| v.map(|v| (k, v)))
+        .collect()
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct DinoState {
+    center: Vec<f32>,
+    steps: u64,
+    total_steps: u64,
+    buffer: Vec<Vec<(TaskId, usize)>>,
+    rng: [u64; 4],
+    init: String,
+}
+
+/// DINO steps of a whole run: pretraining plus `dino_steps_per_update` after every update.
+pub fn total_dino_steps(cfg: &TrainConfig) -> u64 {
+    let rounds = cfg.total_episodes.div_ceil(cfg.num_envs as u64);
+    let updates = rounds.div_ceil(cfg.rounds_per_update as u64);
+    cfg.dino_pretrain_steps as u64 + updates * cfg.dino_steps_per_update as u64
+}
+
+impl ContextLearner {
+    /// A fresh context source for `arch`'s variant (parameters drawn from `device`'s seeded
+    /// generator, after the agent's). `num_tasks` sizes the oracle's table.
+    pub fn new(arch: &ModelArch, cfg: &TrainConfig, num_tasks: usize, device: &Device) -> Self {
+        let adamw = || {
+            AdamWConfig::new()
+                .with_weight_decay(cfg.weight_decay as f32)
+                .init()
+        };
+        match arch.variant {
+            Variant::Byol => ContextLearner::None,
+            Variant::Noise => ContextLearner::Noise {
+                dim: arch.context_dim,
+                rng: Rng::stream(cfg.seed, 4),
+            },
+            Variant::Oracle => ContextLearner::Oracle {
+                embed: OracleEmbedding::init(num_tasks, arch.context_dim, device),
+                optim: adamw(),
+            },
+            Variant::Cawm => {
+                let ctx = arch.context().expect("cawm has a context module");
+                let net = || {
+                    DinoNetConfig::new()
+                        .with_num_prototypes(cfg.dino_num_prototypes)
+                        .init(&ctx, device)
+                };
+                let student = net();
+                let teacher = ema_copy(net(), &student);
+                ContextLearner::Dino(Box::new(DinoLearner {
+                    student,
+                    teacher,
+                    center: vec![0.0; cfg.dino_num_prototypes],
+                    optim: adamw(),
+                    steps: 0,
+                    total_steps: total_dino_steps(cfg),
+                    buffer: VecDeque::new(),
+                    rng: Rng::stream(cfg.seed, 5),
+                    init: "random".into(),
+                }))
+            }
+        }
+    }
+
+    /// The inference copy for rollouts and evaluations.
+    pub fn inference(&self, cfg: &TrainConfig) -> InferenceContext {
+        match self {
+            ContextLearner::None => InferenceContext::None,
+            ContextLearner::Dino(d) => InferenceContext::Dino {
+                context: if cfg.context_from_teacher {
+                    d.teacher.valid()
+                } else {
+                    d.student.valid()
+                },
+                teacher: d.teacher.valid(),
+            },
+            ContextLearner::Oracle { embed, .. } => InferenceContext::Oracle(embed.valid()),
+            ContextLearner::Noise { dim, .. } => InferenceContext::Noise(*dim),
+        }
+    }
+
+    /// The rollouts' noise stream (`noise` only).
+    pub fn noise_rng(&mut self) -> Option<&mut Rng> {
+        match self {
+            ContextLearner::Noise { rng, .. } => Some(rng),
+            _ => None,
+        }
+    }
+
+    /// The context of a minibatch, `[B, T, context_dim]`: the rollout's stored contexts (cawm,
+    /// noise; no gradient), or the oracle's embedding of the sequences' tasks (with gradient).
+    pub fn batch_context(&self, b: &SeqBatch, device: &Device) -> Option<Tensor<3>> {
+        let (nb, t) = (b.batch, b.seq_len);
+        match self {
+            ContextLearner::None => None,
+            ContextLearner::Oracle { embed, .. } => {
+                let tasks =
+                    Tensor::<1, Int>::from_data(TensorData::new(b.tasks.clone(), [nb]), device);
+                let e = embed.forward(tasks); // [B, dim]
+                let [_, d] = e.dims();
+                Some(e.reshape([nb, 1, d]).repeat_dim(1, t)) // [B, T, dim]
+            }
+            ContextLearner::Dino(_) | ContextLearner::Noise { .. } => {
+                let d = b.context.len() / (nb * t).max(1);
+                Some(Tensor::from_data(
+                    TensorData::new(b.context.clone(), [nb, t, d]),
+                    device,
+                ))
+            }
+        }
+    }
+
+    /// After a minibatch's backward: the oracle embedding's AdamW step (its gradients clipped to
+    /// `max_grad_norm` on their own); nothing for the other sources.
+    pub fn after_backward(&mut self, grads: &mut Gradients, cfg: &TrainConfig) {
+        if let ContextLearner::Oracle { embed, optim } = self {
+            let g = GradientsParams::from_module(grads, embed);
+            let g = if cfg.max_grad_norm > 0.0 {
+                clip_grad_norm(embed, g, cfg.max_grad_norm as f32).0
+            } else {
+                g
+            };
+            *embed = optim.step(cfg.context_lr, embed.clone(), g);
+        }
+    }
+
+    /// After a PPO update: the update's groups enter the buffer and DINO takes its steps
+    /// (`cawm`); returns the update's DINO figures.
+    pub fn after_update(
+        &mut self,
+        records: &[EpisodeRecord],
+        tasks: &[Task<'_>],
+        cfg: &TrainConfig,
+        device: &Device,
+    ) -> ContextMetrics {
+        let ContextLearner::Dino(d) = self else {
+            return ContextMetrics::default();
+        };
+        for group in records.chunks(cfg.envs_per_task) {
+            d.buffer
+                .push_back(group.iter().map(|r| (r.task, r.cells[0])).collect());
+        }
+        while d.buffer.len() > cfg.dino_buffer_groups {
+            d.buffer.pop_front();
+        }
+        let mut sum = 0.0;
+        for _ in 0..cfg.dino_steps_per_update {
+            let groups = d.sample_groups(cfg.dino_batch_groups);
+            sum += d.step(&groups, tasks, cfg, device);
+        }
+        ContextMetrics {
+            dino_loss: (cfg.dino_steps_per_update > 0)
+                .then(|| sum / cfg.dino_steps_per_update as f64),
+            teacher_momentum: Some(teacher_momentum(
+                d.steps,
+                d.total_steps,
+                cfg.dino_teacher_ema,
+            )),
+            ..ContextMetrics::default()
+        }
+    }
+
+    /// Before RL (`cawm`): load `context_weights` if given, then `dino_pretrain_steps` DINO steps
+    /// on groups of random grid crops of one random training scene each (label-free: a group is
+    /// one scene, as a round's group is). Writes what it did to `log`.
+    pub fn prepare(
+        &mut self,
+        tasks: &[Task<'_>],
+        active: &[TaskId],
+        cfg: &TrainConfig,
+        device: &Device,
+        log: &mut dyn std::io::Write,
+    ) -> Result<(), String> {
+        let ContextLearner::Dino(d) = self else {
+            return Ok(());
+        };
+        if !cfg.context_weights.is_empty() {
+            d.load_encoder(Path::new(&cfg.context_weights))?;
+            d.init = format!("weights {}", cfg.context_weights);
+            let _ = writeln!(log, "context encoder: loaded {}", cfg.context_weights);
+        }
+        if cfg.dino_pretrain_steps > 0 {
+            let mut last = 0.0;
+            for _ in 0..cfg.dino_pretrain_steps {
+                let groups: Vec<Vec<Glimpse>> = (0..cfg.dino_batch_groups)
+                    .map(|_| {
+                        let t = active[d.rng.below(active.len() as u32) as usize];
+                        (0..cfg.envs_per_task)
+                            .map(|_| {
+                                let c = d.rng.below(NUM_CELLS as u32) as usize;
+                                (t, Cell::from_index(c).unwrap_or_default())
+                            })
+                            .collect()
+                    })
+                    .collect();
+                last = d.step(&groups, tasks, cfg, device);
+            }
+            d.init = format!(
+                "{}, DINO-pretrained {} steps",
+                d.init, cfg.dino_pretrain_steps
+            );
+            let _ = writeln!(
+                log,
+                "context encoder: {} DINO pretraining steps, last loss {last:.4}",
+                cfg.dino_pretrain_steps
+            );
+        }
+        Ok(())
+    }
+
+    /// How the context encoder started, for `final_eval.json` (`None` without one).
+    pub fn init_description(&self) -> Option<String> {
+        match self {
+            ContextLearner::Dino(d) => Some(d.init.clone()),
+            _ => None,
+        }
+    }
+
+    /// The checkpoint section of the context source (empty for `byol` and `noise`'s weights;
+    /// `noise` keeps its stream).
+    pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
+        let rec = |m: &dyn Fn() -> Result<Bytes, String>| m().map(|b| b.to_vec());
+        let optim = |o: &ModuleOptimizer| {
+            o.into_bytes()
+                .map(|b| b.to_vec())
+                .map_err(|e| format!("{e:?}"))
+        };
+        let sections: Vec<(String, Vec<u8>)> = match self {
+            ContextLearner::None => Vec::new(),
+            ContextLearner::Noise { rng, .. } => {
+                vec![(
+                    "noise_rng".into(),
+                    serde_json::to_vec(&rng.state()).expect("json"),
+                )]
+            }
+            ContextLearner::Oracle { embed, optim: o } => vec![
+                ("embed".into(), rec(&|| module_bytes(embed))?),
+                ("optim".into(), optim(o)?),
+            ],
+            ContextLearner::Dino(d) => {
+                let state = DinoState {
+                    center: d.center.clone(),
+                    steps: d.steps,
+                    total_steps: d.total_steps,
+                    buffer: d
+                        .buffer
+                        .iter()
+                        .map(|g| g.iter().map(|&(t, c)| (t, c.index())).collect())
+                        .collect(),
+                    rng: d.rng.state(),
+                    init: d.init.clone(),
+                };
+                vec![
+                    ("student".into(), rec(&|| module_bytes(&d.student))?),
+                    ("teacher".into(), rec(&|| module_bytes(&d.teacher))?),
+                    ("optim".into(), optim(&d.optim)?),
+                    ("state".into(), serde_json::to_vec(&state).expect("json")),
+                ]
+            }
+        };
+        let refs: Vec<(&str, &[u8])> = sections
+            .iter()
+            .map(|(n, b)| (n.as_str(), b.as_slice()))
+            .collect();
+        Ok(encode_sections(&refs))
+    }
+
+    /// Restore a fresh source (same config) from [`Self::to_bytes`].
+    pub fn from_bytes(self, path: &Path, bytes: &[u8]) -> Result<Self, String> {
+        let sections = decode_sections(path, bytes).map_err(|e| e.to_string())?;
+        let get = |name: &str| {
+            sections
+                .iter()
+                .find(|(n, _)| n == name)
+                .map(|(_, d)| d.clone())
+                .ok_or_else(|| format!("no context `{name}` section"))
+        };
+        let record = |name: &str| -> Result<ModuleRecord, String> {
+            ModuleRecord::from_bytes(Bytes::from_bytes_vec(get(name)?))
+                .map_err(|e| format!("context `{name}`: {e:?}"))
+        };
+        let optim = |o: ModuleOptimizer| -> Result<ModuleOptimizer, String> {
+            o.from_bytes(Bytes::from_bytes_vec(get("optim")?))
+                .map_err(|e| format!("context optimizer: {e:?}"))
+        };
+        Ok(match self {
+            ContextLearner::None => ContextLearner::None,
+            ContextLearner::Noise { dim, .. } => {
+                let s: [u64; 4] =
+                    serde_json::from_slice(&get("noise_rng")?).map_err(|e| e.to_string())?;
+                ContextLearner::Noise {
+                    dim,
+                    rng: Rng::from_state(s),
+                }
+            }
+            ContextLearner::Oracle { embed, optim: o } => ContextLearner::Oracle {
+                embed: embed
+                    .try_load_record(record("embed")?)
+                    .map_err(|e| format!("{e:?}"))?,
+                optim: optim(o)?,
+            },
+            ContextLearner::Dino(mut d) => {
+                let s: DinoState =
+                    serde_json::from_slice(&get("state")?).map_err(|e| e.to_string())?;
+                d.student = d
+                    .student
+                    .try_load_record(record("student")?)
+                    .map_err(|e| format!("{e:?}"))?;
+                d.teacher = d
+                    .teacher
+                    .try_load_record(record("teacher")?)
+                    .map_err(|e| format!("{e:?}"))?;
+                let o = std::mem::replace(&mut d.optim, AdamWConfig::new().init());
+                d.optim = optim(o)?;
+                d.center = s.center;
+                d.steps = s.steps;
+                d.total_steps = s.total_steps;
+                d.buffer = s
+                    .buffer
+                    .into_iter()
+                    .map(|g| {
+                        g.into_iter()
+                            .map(|(t, c)| (t, Cell::from_index(c).unwrap_or_default()))
+                            .collect()
+                    })
+                    .collect();
+                d.rng = Rng::from_state(s.rng);
+                d.init = s.init;
+                ContextLearner::Dino(d)
+            }
+        })
+    }
+}
+
+fn module_bytes<M: Module>(m: &M) -> Result<Bytes, String> {
+    m.clone()
+        .into_record()
+        .into_bytes()
+        .map_err(|e| format!("{e:?}"))
+}
+
+impl DinoLearner {
+    /// `n` groups drawn uniformly (with replacement) from the buffer.
+    fn sample_groups(&mut self, n: usize) -> Vec<Vec<Glimpse>> {
+        if self.buffer.is_empty() {
+            return Vec::new();
+        }
+        (0..n)
+            .map(|_| self.buffer[self.rng.below(self.buffer.len() as u32) as usize].clone())
+            .collect()
+    }
+
+    /// One DINO step on `groups` (pairs within each group): student AdamW step, teacher EMA at
+    /// the schedule's momentum, center update. Returns the loss.
+    pub fn step(
+        &mut self,
+        groups: &[Vec<Glimpse>],
+        tasks: &[Task<'_>],
+        cfg: &TrainConfig,
+        device: &Device,
+    ) -> f64 {
+        let glimpses: Vec<Glimpse> = groups.iter().flatten().copied().collect();
+        let ids: Vec<usize> = groups
+            .iter()
+            .enumerate()
+            .flat_map(|(g, v)| std::iter::repeat_n(g, v.len()))
+            .collect();
+        if glimpses.len() < 2 {
+            return 0.0;
+        }
+        let x = render(&glimpses, tasks, device);
+        let (loss, t_logits) = self.loss(x, &ids, cfg, device);
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        let grads =
+            GradientsParams::from_grads(loss.mul_scalar(cfg.dino_coef).backward(), &self.student);
+        self.student = self.optim.step(cfg.context_lr, self.student.clone(), grads);
+        let momentum = teacher_momentum(self.steps, self.total_steps, cfg.dino_teacher_ema);
+        self.teacher = ema_update(self.teacher.clone(), &self.student, momentum);
+        self.center = update_center(&self.center, &t_logits, cfg.dino_center_momentum);
+        self.steps += 1;
+        value
+    }
+
+    /// The DINO loss of a batch and the teacher's raw logits (row-major `[n, K]`).
+    pub fn loss(
+        &self,
+        x: Tensor<4>,
+        groups: &[usize],
+        cfg: &TrainConfig,
+        device: &Device,
+    ) -> (Tensor<1>, Vec<f32>) {
+        let (_, s_logits) = self.student.forward(x.clone());
+        let (_, t_logits) = self.teacher.forward(x);
+        let t_logits = t_logits.detach();
+        let raw = to_vec(t_logits.clone());
+        let loss = batch_loss(
+            s_logits,
+            t_logits,
+            &self.center,
+            groups,
+            cfg.dino_student_temp,
+            cfg.dino_teacher_temp,
+            device,
+        );
+        (loss, raw)
+    }
+
+    /// Load the student's context encoder from a safetensors file (burn module paths, or
+    /// PyTorch / torchvision ResNet-18 names, adapted), then copy it into the teacher.
+    pub fn load_encoder(&mut self, path: &Path) -> Result<(), String> {
+        let mut store = SafetensorsStore::from_file(path)
+            .with_from_adapter(PyTorchToBurnAdapter)
+            .skip_enum_variants(true)
+            .allow_partial(false)
+            .with_key_remapping(r"^conv1\.(.*)$", "stem.conv.$1")
+            .with_key_remapping(r"^bn1\.(.*)$", "stem.bn.$1")
+            .with_key_remapping(r"^layer1\.(\d+)\.(.*)$", "layers.0.$1.$2")
+            .with_key_remapping(r"^layer2\.(\d+)\.(.*)$", "layers.1.$1.$2")
+            .with_key_remapping(r"^layer3\.(\d+)\.(.*)$", "layers.2.$1.$2")
+            .with_key_remapping(r"^layer4\.(\d+)\.(.*)$", "layers.3.$1.$2")
+            .with_key_remapping(
+                r"^(layers\.\d+\.\d+)\.conv(\d)\.(weight|bias)$",
+                "$1.conv$2.conv.$3",
+            )
+            .with_key_remapping(r"^(layers\.\d+\.\d+)\.bn(\d)\.(.*)$", "$1.conv$2.bn.$3")
+            .with_key_remapping(
+                r"^(layers\.\d+\.\d+)\.downsample\.0\.(.*)$",
+                "$1.down.conv.$2",
+            )
+            .with_key_remapping(
+                r"^(layers\.\d+\.\d+)\.downsample\.1\.(.*)$",
+                "$1.down.bn.$2",
+            );
+        let result = self
+            .student
+            .encoder
+            .load_from(&mut store)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        if !result.errors.is_empty() || !result.missing.is_empty() {
+            return Err(format!(
+                "{}: does not fit the context encoder (missing {:?}, errors {:?})",
+                path.display(),
+                result.missing.iter().map(|m| &m.0).collect::<Vec<_>>(),
+                result.errors
+            ));
+        }
+        self.teacher = ema_update(self.teacher.clone(), &self.student, 0.0);
+        Ok(())
+    }
+}
+
+impl InferenceContext {
+    /// Whether there is no context (`byol`).
+    pub fn is_none(&self) -> bool {
+        matches!(self, InferenceContext::None)
+    }
+
+    /// `c_task` of every slot from its first observation (`obs0`, HWC, `n * OBS_LEN` bytes) and,
+    /// for the oracle only, its true task; `noise` draws from `rng`. `[n, context_dim]`
+    /// row-major, or `None` for `byol`.
+    pub fn contexts(
+        &self,
+        obs0: &[u8],
+        tasks: &[TaskId],
+        rng: &mut Rng,
+        device: &Device,
+    ) -> Option<Vec<f32>> {
+        let n = obs0.len() / OBS_LEN;
+        match self {
+            InferenceContext::None => None,
+            InferenceContext::Dino { context, .. } => {
+                let mut out = Vec::with_capacity(n * 256);
+                for piece in obs0.chunks(128 * OBS_LEN) {
+                    let pooled = context.encoder.forward(hwc_obs(piece, device));
+                    out.extend(to_vec(context_of(pooled)));
+                }
+                Some(out)
+            }
+            InferenceContext::Oracle(embed) => {
+                let ids: Vec<i64> = tasks.iter().map(|&t| t as i64).collect();
+                let t = Tensor::<1, Int>::from_data(TensorData::new(ids, [n]), device);
+                Some(to_vec(embed.forward(t)))
+            }
+            InferenceContext::Noise(dim) => Some((0..n * dim).map(|_| gaussian(rng)).collect()),
+        }
+    }
+
+    /// Context quality on held-out initial observations: for every task of `active`,
+    /// `2 * per_task` start cells from a fixed stream of `seed` (first half fits the centroids,
+    /// second half is scored); NMI and prototypes in use from the teacher (`cawm` only).
+    pub fn quality(
+        &self,
+        tasks: &[Task<'_>],
+        active: &[TaskId],
+        per_task: usize,
+        seed: u64,
+        device: &Device,
+    ) -> ContextMetrics {
+        if self.is_none() {
+            return ContextMetrics::default();
+        }
+        let mut fit = Vec::new();
+        let mut test = Vec::new();
+        for &t in active {
+            let mut rng = Rng::stream(seed ^ 0xc0_47e7, t as u64);
+            for i in 0..2 * per_task {
+                let c = Cell::from_index(rng.below(NUM_CELLS as u32) as usize).unwrap_or_default();
+                if i < per_task {
+                    fit.push((t, c))
+                } else {
+                    test.push((t, c))
+                }
+            }
+        }
+        let all: Vec<Glimpse> = fit.iter().chain(&test).copied().collect();
+        let mut hwc = vec![0u8; all.len() * OBS_LEN];
+        for (o, &(t, cell)) in hwc.chunks_exact_mut(OBS_LEN).zip(&all) {
+            let o: &mut Observation = o.try_into().expect("OBS_LEN bytes");
+            foveate(&tasks[t as usize].scene, cell, o);
+        }
+        let labels: Vec<TaskId> = all.iter().map(|g| g.0).collect();
+        let mut rng = Rng::stream(seed ^ 0x6015e, 0);
+        let c = self
+            .contexts(&hwc, &labels, &mut rng, device)
+            .unwrap_or_default();
+        let dim = c.len() / all.len().max(1);
+        let nf = fit.len();
+        let acc = nearest_centroid_accuracy(
+            &c[..nf * dim],
+            &labels[..nf],
+            &c[nf * dim..],
+            &labels[nf..],
+            dim,
+        );
+        let mut m = ContextMetrics {
+            probe_acc: Some(acc),
+            ..ContextMetrics::default()
+        };
+        if let InferenceContext::Dino { teacher, .. } = self {
+            let mut logits = Vec::new();
+            let mut k = 0;
+            for piece in hwc.chunks(128 * OBS_LEN) {
+                let (_, l) = teacher.forward(hwc_obs(piece, device));
+                k = l.dims()[1];
+                logits.extend(to_vec(l));
+            }
+            let assign = argmax_rows(&logits, k);
+            let truth: Vec<usize> = labels.iter().map(|&t| t as usize).collect();
+            m.nmi = Some(nmi(&assign, &truth));
+            m.prototypes_used = Some(distinct(&assign) as f64);
+        }
+        m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cawm_core::env::{SCENE_LEN, Scene};
+    use cawm_core::model::Preset;
+
+    /// Two flat scenes of different colours: tasks trivially told apart by their pixels.
+    fn scenes() -> Vec<Vec<u8>> {
+        vec![vec![40u8; SCENE_LEN], vec![200u8; SCENE_LEN]]
+    }
+
+    fn tasks(px: &[Vec<u8>]) -> Vec<Task<'_>> {
+        px.iter()
+            .map(|p| Task {
+                scene: Scene::new(p).unwrap(),
+                target: Cell::new(3, 3).unwrap(),
+            })
+            .collect()
+    }
+
+    fn tiny_dino() -> (TrainConfig, DinoLearner) {
+        let mut cfg = TrainConfig::new(Preset::Tiny, Variant::Cawm);
+        cfg.dino_num_prototypes = 8;
+        let device = Device::default().autodiff();
+        device.seed(1);
+        let arch = ModelArch::new(Preset::Tiny, Variant::Cawm);
+        let ContextLearner::Dino(d) = ContextLearner::new(&arch, &cfg, 2, &device) else {
+            panic!("cawm has a DINO module")
+        };
+        (cfg, *d)
+    }
+
+    fn params<M: Module>(m: &M) -> Vec<f32> {
+        struct Collect(Vec<f32>);
+        impl burn::module::ModuleVisitor for Collect {
+            fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+                self.0.extend(to_vec(p.val()));
+            }
+        }
+        let mut c = Collect(Vec::new());
+        m.visit(&mut c);
+        c.0
+    }
+
+    fn groups() -> Vec<Vec<Glimpse>> {
+        let g = |t: TaskId, cells: &[(i32, i32)]| -> Vec<Glimpse> {
+            cells
+                .iter()
+                .map(|&(c, r)| (t, Cell::new(c, r).unwrap()))
+                .collect()
+        };
+        vec![
+            g(0, &[(1, 1), (20, 10), (5, 17)]),
+            g(1, &[(2, 3), (30, 20), (16, 8)]),
+        ]
+    }
+
+    #[test]
+    fn the_teacher_gets_no_gradient_and_follows_the_ema_and_the_center_moves() {
+        let px = scenes();
+        let tasks = tasks(&px);
+        let (cfg, mut d) = tiny_dino();
+        let device = Device::default().autodiff();
+        d.total_steps = 10;
+        assert!(!d.teacher.prototypes.weight.val().is_require_grad());
+        assert_eq!(
+            params(&d.student),
+            params(&d.teacher),
+            "teacher starts as the student"
+        );
+        // The loss's gradient reaches the student only.
+        let g = groups();
+        let glimpses: Vec<Glimpse> = g.iter().flatten().copied().collect();
+        let (loss, t_logits) = d.loss(
+            render(&glimpses, &tasks, &device),
+            &[0, 0, 0, 1, 1, 1],
+            &cfg,
+            &device,
+        );
+        let mut grads = loss.backward();
+        assert!(!GradientsParams::from_module(&mut grads, &d.student).is_empty());
+        assert_eq!(
+            GradientsParams::from_module(&mut grads, &d.teacher).len(),
+            0
+        );
+
+        // The weights (BatchNorm running statistics aside: the teacher's forward updates its
+        // own from the batch before the EMA blends them).
+        let weights = |n: &DinoNet| [params(&n.encoder), params(&n.prototypes)].concat();
+        let teacher_before = weights(&d.teacher);
+        let center_before = d.center.clone();
+        d.step(&g, &tasks, &cfg, &device);
+        // teacher' = m * teacher + (1 - m) * student' with m = 0.996 at step 0.
+        let m = teacher_momentum(0, 10, cfg.dino_teacher_ema) as f32;
+        let student = weights(&d.student);
+        for ((t, b), s) in weights(&d.teacher)
+            .iter()
+            .zip(&teacher_before)
+            .zip(&student)
+        {
+            let expected = m * b + (1.0 - m) * s;
+            assert!((t - expected).abs() < 1e-5, "{t} vs {expected}");
+        }
+        assert_ne!(student, teacher_before, "the student moved");
+        // center' = 0.9 * center + 0.1 * mean teacher logits (of the step's batch).
+        let expected = update_center(&center_before, &t_logits, cfg.dino_center_momentum);
+        for (c, e) in d.center.iter().zip(&expected) {
+            assert!((c - e).abs() < 1e-4, "{c} vs {e}");
+        }
+        assert_ne!(d.center, center_before);
+        assert_eq!(d.steps, 1);
+    }
+
+    #[test]
+    fn every_source_gives_contexts_of_the_right_size_and_the_probe_reads_them() {
+        let px = scenes();
+        let tasks = tasks(&px);
+        let device = Device::default();
+        let obs = vec![7u8; 3 * OBS_LEN];
+        let ids = [0u16, 1, 1];
+        let mut rng = Rng::seed(3);
+        let noise = InferenceContext::Noise(5);
+        let a = noise.contexts(&obs, &ids, &mut rng, &device).unwrap();
+        let b = noise.contexts(&obs, &ids, &mut rng, &device).unwrap();
+        assert_eq!(a.len(), 15);
+        assert_ne!(a, b, "fresh noise for every episode");
+        let mean = a.iter().chain(&b).sum::<f32>() / 30.0;
+        assert!(mean.abs() < 0.8, "{mean}");
+        let oracle = InferenceContext::Oracle(OracleEmbedding::init(2, 4, &device));
+        let c = oracle.contexts(&obs, &ids, &mut rng, &device).unwrap();
+        assert_eq!(&c[4..8], &c[8..12], "same task, same embedding");
+        assert_ne!(&c[0..4], &c[4..8]);
+        // The oracle identifies the task perfectly, noise is at chance (2 tasks).
+        let q = oracle.quality(&tasks, &[0, 1], 8, 1, &device);
+        assert_eq!(q.probe_acc, Some(1.0));
+        assert!(q.nmi.is_none());
+        let q = noise.quality(&tasks, &[0, 1], 8, 1, &device);
+        assert!(q.probe_acc.unwrap() < 0.9, "{q:?}");
+        // The cawm source: layer-normed pooled features of o_0, and prototype statistics.
+        let (cfg, d) = tiny_dino();
+        let dino = ContextLearner::Dino(Box::new(d)).inference(&cfg);
+        let c = dino.contexts(&obs, &ids, &mut rng, &device).unwrap();
+        assert_eq!(c.len(), 3 * 32);
+        let m: f32 = c[..32].iter().sum::<f32>() / 32.0;
+        assert!(m.abs() < 1e-4, "layer norm: zero mean ({m})");
+        let q = dino.quality(&tasks, &[0, 1], 4, 1, &device);
+        assert_eq!(
+            q.probe_acc,
+            Some(1.0),
+            "flat scenes of two colours are separable"
+        );
+        assert!(q.prototypes_used.unwrap() >= 1.0 && q.nmi.is_some());
+        assert!(
+            InferenceContext::None
+                .contexts(&obs, &ids, &mut rng, &device)
+                .is_none()
+        );
+    }
+
+    #[test]
+    fn encoder_weights_load_from_a_safetensors_file() {
+        let (_, mut d) = tiny_dino();
+        let device = Device::default().autodiff();
+        device.seed(9);
+        let arch = ModelArch::new(Preset::Tiny, Variant::Cawm)
+            .context()
+            .unwrap();
+        let other = DinoNetConfig::new()
+            .with_num_prototypes(8)
+            .init(&arch, &device);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ctx.safetensors");
+        let mut store = SafetensorsStore::from_file(&path).skip_enum_variants(true);
+        other.encoder.save_into(&mut store).unwrap();
+        assert_ne!(params(&d.student.encoder), params(&other.encoder));
+        d.load_encoder(&path).unwrap();
+        assert_eq!(params(&d.student.encoder), params(&other.encoder));
+        assert_eq!(
+            params(&d.teacher.encoder),
+            params(&other.encoder),
+            "teacher follows"
+        );
+        // A file of another shape is refused with its name.
+        let small = ModelArch::new(Preset::Small, Variant::Cawm)
+            .context()
+            .unwrap();
+        let wrong = DinoNetConfig::new().init(&small, &device);
+        let bad = dir.path().join("wrong.safetensors");
+        wrong
+            .encoder
+            .save_into(&mut SafetensorsStore::from_file(&bad).skip_enum_variants(true))
+            .unwrap();
+        let err = d.load_encoder(&bad).unwrap_err();
+        assert!(err.contains("wrong.safetensors"), "{err}");
+    }
+}

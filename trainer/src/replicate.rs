@@ -1,0 +1,966 @@
+//! `cawm-train replicate`: the paper's experiment, variants x seeds, as parallel child
+//! processes of `cawm-train train`, and the summary of `results/`.
+//!
+//! ```text
+//! results/
+//!   runs/{variant}-s{seed}/      one run folder per cell of the grid (`cawm-train train`)
+//!   runs/{variant}-s{seed}.log   its stdout and stderr
+//!   summary.md, summary.csv, summary.json   final success and mean steps per variant: mean and
+//!                                95% CI over seeds (t distribution), references, every failure
+//!   curves.png                   learning curves of all variants with CI bands (Figure 1.d)
+//!   final.png                    final success and mean steps per variant (Figure 1.c)
+//!   context.png                  context quality (probe accuracy, NMI, prototypes in use)
+//! ```
+//!
+//! Resumable: a run folder with a `final_eval.json` is finished and skipped; one with a
+//! `config.toml` but no final evaluation was interrupted and goes on with `--resume` (its config
+//! must be the one asked for); any other is started. A run that fails is listed in the summary
+//! with its exit status and the end of its log, never dropped. Each child gets
+//! `RAYON_NUM_THREADS = max(1, cores / jobs)`, so that the jobs together use the cores once.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use cawm_core::model::{Preset, Variant};
+use serde::{Deserialize, Serialize};
+
+use crate::config::TrainConfig;
+use crate::plot::{Panel, Reference, Series};
+use crate::run::{RunError, write_atomic};
+use crate::train::FinalEval;
+
+/// Arguments of `cawm-train replicate`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReplicateArgs {
+    /// Variants to run (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "cawm,byol,oracle,noise")]
+    pub variants: Vec<String>,
+    /// Number of seeds per variant (seeds 0 .. N-1).
+    #[arg(long, default_value_t = 6)]
+    pub seeds: u64,
+    /// Training episodes per run (the paper: 4000).
+    #[arg(long, default_value_t = 4000)]
+    pub episodes: u64,
+    /// Train on these tasks only (comma-separated); default all.
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Vec<u16>,
+    /// Runs at a time (default: the number of cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// The results folder.
+    #[arg(long, default_value = "results")]
+    pub out: PathBuf,
+    /// Network size preset of every run.
+    #[arg(long, default_value = "small")]
+    pub preset: String,
+    /// `key=value` config overrides passed to every run (`cawm-train train --set`).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Write the summary of the runs already in --out, start nothing.
+    #[arg(long)]
+    pub summary_only: bool,
+    /// The `cawm-train` executable to run (default: this one).
+    #[arg(long, hide = true)]
+    pub train_bin: Option<PathBuf>,
+}
+
+/// Why `replicate` could not go on (a failed run is not an error: it is reported).
+#[derive(Debug, thiserror::Error)]
+pub enum ReplicateError {
+    /// A command-line value is unusable.
+    #[error("{0}")]
+    Usage(String),
+    /// A results file could not be written.
+    #[error(transparent)]
+    Run(#[from] RunError),
+    /// A folder could not be created.
+    #[error("{path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+}
+
+/// One cell of the grid.
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub struct RunSpec {
+    /// Variant name.
+    pub variant: String,
+    /// Seed.
+    pub seed: u64,
+}
+
+impl RunSpec {
+    /// The run folder under `out`.
+    pub fn dir(&self, out: &Path) -> PathBuf {
+        out.join("runs")
+            .join(format!("{}-s{}", self.variant, self.seed))
+    }
+
+    /// The log file under `out`.
+    pub fn log(&self, out: &Path) -> PathBuf {
+        out.join("runs")
+            .join(format!("{}-s{}.log", self.variant, self.seed))
+    }
+}
+
+/// What to do with a run folder.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Plan {
+    /// Finished: skip.
+    Skip,
+    /// Interrupted: `train --resume`.
+    Resume,
+    /// Not started: `train`.
+    Fresh,
+    /// Unusable as asked (the reason): reported as a failure.
+    Refuse(String),
+}
+
+/// Decide what to do with `spec`'s folder: finished, interrupted (its config must match
+/// `expected` in preset, variant, seed, episodes and tasks), or new.
+pub fn plan(spec: &RunSpec, out: &Path, expected: &ExpectedConfig) -> Plan {
+    let dir = spec.dir(out);
+    if dir.join("final_eval.json").is_file() {
+        return Plan::Skip;
+    }
+    let config = dir.join("config.toml");
+    if config.is_file() {
+        let text = match std::fs::read_to_string(&config) {
+            Ok(t) => t,
+            Err(e) => return Plan::Refuse(format!("{}: {e}", config.display())),
+        };
+        return match TrainConfig::from_toml(&text) {
+            Ok(c) => {
+                let got = (
+                    c.preset.as_str(),
+                    c.variant.as_str(),
+                    c.seed,
+                    c.total_episodes,
+                );
+                let want = (
+                    expected.preset.as_str(),
+                    spec.variant.as_str(),
+                    spec.seed,
+                    expected.episodes,
+                );
+                if got != want || c.tasks != expected.tasks {
+                    Plan::Refuse(format!(
+                        "{}: an interrupted run of another config (preset, variant, seed, episodes, tasks = {got:?}, {:?}); move it away to rerun",
+                        config.display(),
+                        c.tasks
+                    ))
+                } else {
+                    Plan::Resume
+                }
+            }
+            Err(e) => Plan::Refuse(format!("{}: {e}", config.display())),
+        };
+    }
+    Plan::Fresh
+}
+
+/// The parts of a run's config that `replicate` asks for.
+#[derive(Clone, Debug)]
+pub struct ExpectedConfig {
+    /// Preset name.
+    pub preset: String,
+    /// Training episodes.
+    pub episodes: u64,
+    /// Tasks (empty: all).
+    pub tasks: Vec<u16>,
+}
+
+/// How one run ended, as the summary reports it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunOutcome {
+    /// Variant name.
+    pub variant: String,
+    /// Seed.
+    pub seed: u64,
+    /// `finished`, `skipped` (finished before), or `failed`.
+    pub status: String,
+    /// Final success rate (finished runs).
+    pub success_rate: Option<f64>,
+    /// Final mean steps (finished runs).
+    pub mean_steps: Option<f64>,
+    /// How the context encoder started (cawm).
+    pub context_init: Option<String>,
+    /// Why it failed (exit status and the end of its log).
+    pub error: Option<String>,
+}
+
+/// Mean and 95% confidence half-width (t distribution, n - 1 degrees of freedom) of `x`;
+/// the half-width is `None` below two values.
+///
+/// # Example
+///
+/// `[1, 2, 3]`: mean 2, sample sd 1, half-width `4.303 * 1 / sqrt(3) = 2.484`.
+pub fn mean_ci95(x: &[f64]) -> (f64, Option<f64>) {
+    let n = x.len();
+    if n == 0 {
+        return (f64::NAN, None);
+    }
+    let mean = x.iter().sum::<f64>() / n as f64;
+    if n < 2 {
+        return (mean, None);
+    }
+    let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+    (mean, Some(t975(n - 1) * var.sqrt() / (n as f64).sqrt()))
+}
+
+/// The 97.5% quantile of Student's t with `df` degrees of freedom (table to 30, then an
+/// interpolation towards 1.96).
+pub fn t975(df: usize) -> f64 {
+    const T: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    match df {
+        0 => f64::NAN,
+        1..=30 => T[df - 1],
+        _ => 1.96 + (2.042 - 1.96) * 30.0 / df as f64,
+    }
+}
+
+struct Running {
+    spec: RunSpec,
+    child: Child,
+    started: Instant,
+}
+
+fn spawn(
+    bin: &Path,
+    spec: &RunSpec,
+    args: &ReplicateArgs,
+    resume: bool,
+    threads: usize,
+) -> Result<Child, String> {
+    let dir = spec.dir(&args.out);
+    let log = std::fs::File::create(spec.log(&args.out)).map_err(|e| e.to_string())?;
+    let err = log.try_clone().map_err(|e| e.to_string())?;
+    let mut cmd = Command::new(bin);
+    cmd.arg("train").arg("--out").arg(&dir).arg("--quiet");
+    if resume {
+        cmd.arg("--resume");
+    } else {
+        cmd.args(["--preset", &args.preset, "--variant", &spec.variant]);
+        cmd.args(["--seed", &spec.seed.to_string()]);
+        cmd.args(["--episodes", &args.episodes.to_string()]);
+        if !args.tasks.is_empty() {
+            let t: Vec<String> = args.tasks.iter().map(u16::to_string).collect();
+            cmd.args(["--tasks", &t.join(",")]);
+        }
+        for kv in &args.set {
+            cmd.args(["--set", kv]);
+        }
+    }
+    cmd.env("RAYON_NUM_THREADS", threads.to_string())
+        .stdin(Stdio::null())
+        .stdout(log)
+        .stderr(err);
+    cmd.spawn()
+        .map_err(|e| format!("cannot run {}: {e}", bin.display()))
+}
+
+fn log_tail(path: &Path) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().rev().take(5).collect();
+    lines.into_iter().rev().collect::<Vec<_>>().join(" | ")
+}
+
+fn read_final(dir: &Path) -> Option<FinalEval> {
+    let text = std::fs::read_to_string(dir.join("final_eval.json")).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+/// Run the grid (or only summarize it) and write the summary; progress lines go to `log`.
+/// Returns the outcome of every run.
+pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>, ReplicateError> {
+    let preset = Preset::from_name(&args.preset).ok_or_else(|| {
+        ReplicateError::Usage(format!(
+            "--preset {}: expected tiny, small or paper",
+            args.preset
+        ))
+    })?;
+    for v in &args.variants {
+        if Variant::from_name(v).is_none() {
+            return Err(ReplicateError::Usage(format!(
+                "--variants: {v}: expected cawm, byol, oracle or noise"
+            )));
+        }
+    }
+    if args.seeds == 0 || args.episodes == 0 {
+        return Err(ReplicateError::Usage(
+            "--seeds and --episodes must be at least 1".into(),
+        ));
+    }
+    let runs_dir = args.out.join("runs");
+    std::fs::create_dir_all(&runs_dir).map_err(|source| ReplicateError::Io {
+        path: runs_dir.clone(),
+        source,
+    })?;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let jobs = args.jobs.unwrap_or(cores).max(1);
+    let threads = (cores / jobs).max(1);
+    let bin = match &args.train_bin {
+        Some(b) => b.clone(),
+        None => std::env::current_exe()
+            .map_err(|e| ReplicateError::Usage(format!("cannot find this executable: {e}")))?,
+    };
+    let expected = ExpectedConfig {
+        preset: preset.name().into(),
+        episodes: args.episodes,
+        tasks: args.tasks.clone(),
+    };
+    let specs: Vec<RunSpec> = args
+        .variants
+        .iter()
+        .flat_map(|v| {
+            (0..args.seeds).map(move |seed| RunSpec {
+                variant: v.clone(),
+                seed,
+            })
+        })
+        .collect();
+    let mut outcomes: BTreeMap<(usize, u64), RunOutcome> = BTreeMap::new();
+    let order = |spec: &RunSpec| {
+        (
+            args.variants
+                .iter()
+                .position(|v| *v == spec.variant)
+                .unwrap_or(0),
+            spec.seed,
+        )
+    };
+    let mut queue: Vec<(RunSpec, bool)> = Vec::new();
+    for spec in &specs {
+        let outcome = |status: &str, error: Option<String>| RunOutcome {
+            variant: spec.variant.clone(),
+            seed: spec.seed,
+            status: status.into(),
+            success_rate: None,
+            mean_steps: None,
+            context_init: None,
+            error,
+        };
+        match plan(spec, &args.out, &expected) {
+            Plan::Skip => {
+                outcomes.insert(order(spec), finished(spec, &args.out, "skipped"));
+            }
+            Plan::Refuse(why) => {
+                outcomes.insert(order(spec), outcome("failed", Some(why)));
+            }
+            Plan::Resume if !args.summary_only => queue.push((spec.clone(), true)),
+            Plan::Fresh if !args.summary_only => queue.push((spec.clone(), false)),
+            Plan::Resume | Plan::Fresh => {
+                outcomes.insert(
+                    order(spec),
+                    outcome("failed", Some("not run (--summary-only)".into())),
+                );
+            }
+        }
+    }
+    let skipped = outcomes.values().filter(|o| o.status == "skipped").count();
+    let _ = writeln!(
+        log,
+        "replicate: {} runs ({} finished before, {} to run), {jobs} at a time, {threads} threads each",
+        specs.len(),
+        skipped,
+        queue.len()
+    );
+    queue.reverse(); // pop from the end in grid order
+    let total = queue.len();
+    let mut done = 0usize;
+    let mut running: Vec<Running> = Vec::new();
+    while !queue.is_empty() || !running.is_empty() {
+        while running.len() < jobs {
+            let Some((spec, resume)) = queue.pop() else {
+                break;
+            };
+            match spawn(&bin, &spec, args, resume, threads) {
+                Ok(child) => {
+                    let _ = writeln!(
+                        log,
+                        "start {} seed {}{}",
+                        spec.variant,
+                        spec.seed,
+                        if resume { " (resume)" } else { "" }
+                    );
+                    running.push(Running {
+                        spec,
+                        child,
+                        started: Instant::now(),
+                    });
+                }
+                Err(e) => {
+                    done += 1;
+                    outcomes.insert(
+                        order(&spec),
+                        RunOutcome {
+                            variant: spec.variant.clone(),
+                            seed: spec.seed,
+                            status: "failed".into(),
+                            success_rate: None,
+                            mean_steps: None,
+                            context_init: None,
+                            error: Some(e),
+                        },
+                    );
+                }
+            }
+        }
+        let mut i = 0;
+        while i < running.len() {
+            match running[i].child.try_wait() {
+                Ok(None) => i += 1,
+                result => {
+                    let r = running.swap_remove(i);
+                    done += 1;
+                    let secs = r.started.elapsed().as_secs_f64();
+                    let ok = matches!(result, Ok(Some(s)) if s.success());
+                    let o = if ok {
+                        finished(&r.spec, &args.out, "finished")
+                    } else {
+                        let status = match result {
+                            Ok(Some(s)) => s.to_string(),
+                            Ok(None) => unreachable!("handled above"),
+                            Err(e) => e.to_string(),
+                        };
+                        RunOutcome {
+                            variant: r.spec.variant.clone(),
+                            seed: r.spec.seed,
+                            status: "failed".into(),
+                            success_rate: None,
+                            mean_steps: None,
+                            context_init: None,
+                            error: Some(format!("{status}: {}", log_tail(&r.spec.log(&args.out)))),
+                        }
+                    };
+                    let _ = writeln!(
+                        log,
+                        "[{done}/{total}] {} seed {}: {} in {secs:.0} s{}",
+                        r.spec.variant,
+                        r.spec.seed,
+                        o.status,
+                        o.success_rate
+                            .map_or(String::new(), |s| format!(", final success {s:.3}"))
+                    );
+                    outcomes.insert(order(&r.spec), o);
+                }
+            }
+        }
+        if !running.is_empty() {
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+    let outcomes: Vec<RunOutcome> = outcomes.into_values().collect();
+    write_summary(args, &outcomes)?;
+    let _ = writeln!(log, "summary: {}", args.out.join("summary.md").display());
+    Ok(outcomes)
+}
+
+fn finished(spec: &RunSpec, out: &Path, status: &str) -> RunOutcome {
+    match read_final(&spec.dir(out)) {
+        Some(f) => RunOutcome {
+            variant: spec.variant.clone(),
+            seed: spec.seed,
+            status: status.into(),
+            success_rate: Some(f.success_rate),
+            mean_steps: Some(f.mean_steps),
+            context_init: f.context_init,
+            error: None,
+        },
+        None => RunOutcome {
+            variant: spec.variant.clone(),
+            seed: spec.seed,
+            status: "failed".into(),
+            success_rate: None,
+            mean_steps: None,
+            context_init: None,
+            error: Some("exited without a readable final_eval.json".into()),
+        },
+    }
+}
+
+/// One variant's line of the summary.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct VariantSummary {
+    /// Variant name.
+    pub variant: String,
+    /// Finished runs (the statistics are over these).
+    pub runs: usize,
+    /// Failed runs.
+    pub failed: usize,
+    /// Mean final success rate over seeds (`None` without a finished run).
+    pub success_mean: Option<f64>,
+    /// 95% CI half-width of the success rate (`None` below 2 runs).
+    pub success_ci95: Option<f64>,
+    /// Mean final mean-steps over seeds.
+    pub steps_mean: Option<f64>,
+    /// 95% CI half-width of the mean steps.
+    pub steps_ci95: Option<f64>,
+    /// How the context encoder started (cawm), from the runs.
+    pub context_init: Option<String>,
+}
+
+/// The whole `summary.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Summary {
+    /// Preset of the runs.
+    pub preset: String,
+    /// Training episodes per run.
+    pub episodes: u64,
+    /// Tasks (empty: all).
+    pub tasks: Vec<u16>,
+    /// Config overrides given to every run.
+    pub overrides: Vec<String>,
+    /// Per variant, in the order asked.
+    pub variants: Vec<VariantSummary>,
+    /// Random-policy success rate and mean steps, and the known-target mean steps (from the
+    /// runs' final evaluations; `None` when no run finished).
+    pub random_success_rate: Option<f64>,
+    /// See `random_success_rate`.
+    pub random_mean_steps: Option<f64>,
+    /// See `random_success_rate`.
+    pub optimal_mean_steps: Option<f64>,
+    /// Every run.
+    pub runs: Vec<RunOutcome>,
+}
+
+fn ci(x: Option<f64>) -> String {
+    x.map_or("n/a".into(), |v| format!("{v:.3}"))
+}
+
+/// Summarize `outcomes` into `args.out`: `summary.{md,csv,json}` and the figures.
+pub fn write_summary(args: &ReplicateArgs, outcomes: &[RunOutcome]) -> Result<(), ReplicateError> {
+    let mut variants = Vec::new();
+    for v in &args.variants {
+        let ok: Vec<&RunOutcome> = outcomes
+            .iter()
+            .filter(|o| &o.variant == v && o.success_rate.is_some())
+            .collect();
+        let failed = outcomes
+            .iter()
+            .filter(|o| &o.variant == v && o.status == "failed")
+            .count();
+        let s: Vec<f64> = ok.iter().filter_map(|o| o.success_rate).collect();
+        let m: Vec<f64> = ok.iter().filter_map(|o| o.mean_steps).collect();
+        let (success_mean, success_ci95) = mean_ci95(&s);
+        let (steps_mean, steps_ci95) = mean_ci95(&m);
+        let some = |m: f64| (!ok.is_empty()).then_some(m);
+        variants.push(VariantSummary {
+            variant: v.clone(),
+            runs: ok.len(),
+            failed,
+            success_mean: some(success_mean),
+            success_ci95,
+            steps_mean: some(steps_mean),
+            steps_ci95,
+            context_init: ok.iter().find_map(|o| o.context_init.clone()),
+        });
+    }
+    let refs = outcomes
+        .iter()
+        .filter(|o| o.success_rate.is_some())
+        .find_map(|o| {
+            read_final(
+                &RunSpec {
+                    variant: o.variant.clone(),
+                    seed: o.seed,
+                }
+                .dir(&args.out),
+            )
+        })
+        .map(|f| f.references);
+    let summary = Summary {
+        preset: args.preset.clone(),
+        episodes: args.episodes,
+        tasks: args.tasks.clone(),
+        overrides: args.set.clone(),
+        variants,
+        random_success_rate: refs.as_ref().map(|r| r.random_success_rate),
+        random_mean_steps: refs.as_ref().map(|r| r.random_mean_steps),
+        optimal_mean_steps: refs.as_ref().map(|r| r.optimal_mean_steps),
+        runs: outcomes.to_vec(),
+    };
+    let out = &args.out;
+    let json = serde_json::to_string_pretty(&summary).expect("a summary serializes");
+    write_atomic(&out.join("summary.json"), json.as_bytes())?;
+    write_atomic(&out.join("summary.csv"), summary_csv(&summary).as_bytes())?;
+    write_atomic(&out.join("summary.md"), summary_md(&summary).as_bytes())?;
+    draw_figures(args, &summary)?;
+    Ok(())
+}
+
+fn summary_csv(s: &Summary) -> String {
+    let mut t =
+        String::from("variant,runs,failed,success_mean,success_ci95,steps_mean,steps_ci95\n");
+    let o = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v}"));
+    for v in &s.variants {
+        t.push_str(&format!(
+            "{},{},{},{},{},{},{}\n",
+            v.variant,
+            v.runs,
+            v.failed,
+            o(v.success_mean),
+            o(v.success_ci95),
+            o(v.steps_mean),
+            o(v.steps_ci95)
+        ));
+    }
+    t.push_str(&format!(
+        "random policy,,,{},,{},\n",
+        o(s.random_success_rate),
+        o(s.random_mean_steps)
+    ));
+    t.push_str(&format!("known target,,,1,,{},\n", o(s.optimal_mean_steps)));
+    t
+}
+
+fn summary_md(s: &Summary) -> String {
+    let tasks = if s.tasks.is_empty() {
+        "all tasks".to_string()
+    } else {
+        format!("tasks {:?}", s.tasks)
+    };
+    let mut t = format!(
+        "# Replication: {} preset, {} training episodes per run, {tasks}\n\n",
+        s.preset, s.episodes
+    );
+    if !s.overrides.is_empty() {
+        t.push_str(&format!(
+            "Config overrides: `{}`\n\n",
+            s.overrides.join("`, `")
+        ));
+    }
+    t.push_str("Final evaluation (>= 50 fixed starts per task); mean over seeds +- 95% CI (t distribution).\n\n");
+    t.push_str("| variant | runs | failed | final success | mean steps | context encoder |\n");
+    t.push_str("|---|---:|---:|---:|---:|---|\n");
+    let pm = |m: Option<f64>, c: Option<f64>| match m {
+        None => "n/a".to_string(),
+        Some(m) => format!("{m:.3} +- {}", ci(c)),
+    };
+    for v in &s.variants {
+        t.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} |\n",
+            v.variant,
+            v.runs,
+            v.failed,
+            pm(v.success_mean, v.success_ci95),
+            pm(v.steps_mean, v.steps_ci95),
+            v.context_init.as_deref().unwrap_or("-")
+        ));
+    }
+    t.push_str(&format!(
+        "| random policy | | | {} | {} | |\n| known target | | | 1 | {} | |\n",
+        ci(s.random_success_rate),
+        ci(s.random_mean_steps),
+        ci(s.optimal_mean_steps)
+    ));
+    let failed: Vec<&RunOutcome> = s.runs.iter().filter(|o| o.status == "failed").collect();
+    if !failed.is_empty() {
+        t.push_str("\n## Failed runs\n\n");
+        for o in failed {
+            t.push_str(&format!(
+                "- {} seed {}: {}\n",
+                o.variant,
+                o.seed,
+                o.error.as_deref().unwrap_or("unknown")
+            ));
+        }
+    }
+    t.push_str("\n## Runs\n\n| variant | seed | status | final success | mean steps |\n|---|---:|---|---:|---:|\n");
+    for o in &s.runs {
+        t.push_str(&format!(
+            "| {} | {} | {} | {} | {} |\n",
+            o.variant,
+            o.seed,
+            o.status,
+            ci(o.success_rate),
+            o.mean_steps.map_or("n/a".into(), |v| format!("{v:.2}"))
+        ));
+    }
+    t
+}
+
+/// A run's metrics.csv: the columns by name.
+type Columns = BTreeMap<String, Vec<f64>>;
+
+/// A run's metrics.csv as columns by name.
+fn read_metrics(path: &Path) -> Option<Columns> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next()?.split(',').collect();
+    let mut cols: BTreeMap<String, Vec<f64>> =
+        header.iter().map(|h| (h.to_string(), Vec::new())).collect();
+    for line in lines {
+        for (h, v) in header.iter().zip(line.split(',')) {
+            cols.get_mut(*h)?.push(v.parse().unwrap_or(f64::NAN));
+        }
+    }
+    Some(cols)
+}
+
+/// Mean and 95% CI band over the runs of one column, at the episodes every run evaluated.
+fn aggregate(runs: &[Columns], column: &str, label: &str) -> Option<Series> {
+    let with: Vec<&Columns> = runs.iter().filter(|r| r.contains_key(column)).collect();
+    if with.is_empty() {
+        return None;
+    }
+    let n = with
+        .iter()
+        .map(|r| r["episode"].len().min(r[column].len()))
+        .min()?;
+    let mut points = Vec::new();
+    let mut band = Vec::new();
+    for i in 0..n {
+        let x = with[0]["episode"][i];
+        if with.iter().any(|r| r["episode"][i] != x) {
+            break;
+        }
+        let vals: Vec<f64> = with.iter().map(|r| r[column][i]).collect();
+        let (m, c) = mean_ci95(&vals);
+        points.push((x, m));
+        let c = c.unwrap_or(0.0);
+        band.push((m - c, m + c));
+    }
+    Some(Series {
+        label: format!("{label} (n={})", with.len()),
+        points,
+        band: (with.len() > 1).then_some(band),
+    })
+}
+
+fn draw_figures(args: &ReplicateArgs, s: &Summary) -> Result<(), ReplicateError> {
+    let mut by_variant: Vec<(String, Vec<Columns>)> = Vec::new();
+    for v in &args.variants {
+        let runs: Vec<_> = s
+            .runs
+            .iter()
+            .filter(|o| &o.variant == v && o.success_rate.is_some())
+            .filter_map(|o| {
+                read_metrics(
+                    &RunSpec {
+                        variant: o.variant.clone(),
+                        seed: o.seed,
+                    }
+                    .dir(&args.out)
+                    .join("metrics.csv"),
+                )
+            })
+            .collect();
+        by_variant.push((v.clone(), runs));
+    }
+    let series = |col: &str| -> Vec<Series> {
+        by_variant
+            .iter()
+            .filter_map(|(v, runs)| aggregate(runs, col, v))
+            .collect()
+    };
+    let refs = |random: Option<f64>, optimal: Option<f64>| -> Vec<Reference> {
+        let mut r = Vec::new();
+        if let Some(v) = random {
+            r.push(Reference {
+                label: "random policy".into(),
+                value: v,
+            });
+        }
+        if let Some(v) = optimal {
+            r.push(Reference {
+                label: "known target".into(),
+                value: v,
+            });
+        }
+        r
+    };
+    let title = format!(
+        "{} preset, {} episodes, mean and 95% CI over seeds",
+        s.preset, s.episodes
+    );
+    let out = &args.out;
+    crate::plot::draw_panels(
+        &out.join("curves.png"),
+        &title,
+        &[
+            Panel {
+                title: "evaluation success rate".into(),
+                y_label: "success rate".into(),
+                y_range: (0.0, 1.05),
+                series: series("eval/success_rate"),
+                references: refs(s.random_success_rate, Some(1.0)),
+            },
+            Panel {
+                title: "evaluation mean steps (failures = 25)".into(),
+                y_label: "steps".into(),
+                y_range: (0.0, 26.0),
+                series: series("eval/mean_steps"),
+                references: refs(s.random_mean_steps, s.optimal_mean_steps),
+            },
+        ],
+    )?;
+    let bars =
+        |f: &dyn Fn(&VariantSummary) -> (Option<f64>, Option<f64>)| -> Vec<crate::plot::Bar> {
+            s.variants
+                .iter()
+                .filter(|v| v.runs > 0)
+                .map(|v| {
+                    let (m, c) = f(v);
+                    crate::plot::Bar {
+                        label: v.variant.clone(),
+                        value: m.unwrap_or(0.0),
+                        ci95: c,
+                    }
+                })
+                .collect()
+        };
+    crate::plot::bar_panels(
+        &out.join("final.png"),
+        &format!(
+            "final evaluation after {} episodes ({} preset)",
+            s.episodes, s.preset
+        ),
+        &[
+            crate::plot::BarPanel {
+                title: "final success rate".into(),
+                y_label: "success rate".into(),
+                y_range: (0.0, 1.05),
+                bars: bars(&|v| (v.success_mean, v.success_ci95)),
+                references: refs(s.random_success_rate, None),
+            },
+            crate::plot::BarPanel {
+                title: "final mean steps (failures = 25)".into(),
+                y_label: "steps".into(),
+                y_range: (0.0, 26.0),
+                bars: bars(&|v| (v.steps_mean, v.steps_ci95)),
+                references: refs(s.random_mean_steps, s.optimal_mean_steps),
+            },
+        ],
+    )?;
+    let prototypes = series("context/prototypes_used");
+    let k_max = prototypes
+        .iter()
+        .flat_map(|p| p.points.iter().map(|q| q.1))
+        .fold(1.0f64, f64::max);
+    crate::plot::draw_panels(
+        &out.join("context.png"),
+        "context quality on held-out initial observations (mean and 95% CI over seeds)",
+        &[
+            Panel {
+                title: "nearest-centroid probe accuracy of c_task".into(),
+                y_label: "accuracy".into(),
+                y_range: (0.0, 1.05),
+                series: series("context/probe_acc"),
+                references: Vec::new(),
+            },
+            Panel {
+                title: "NMI(teacher prototype, true task)".into(),
+                y_label: "NMI".into(),
+                y_range: (0.0, 1.05),
+                series: series("context/nmi"),
+                references: Vec::new(),
+            },
+            Panel {
+                title: "prototypes in use".into(),
+                y_label: "prototypes".into(),
+                y_range: (0.0, k_max * 1.1),
+                series: prototypes,
+                references: Vec::new(),
+            },
+        ],
+    )?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(out: &Path) -> ReplicateArgs {
+        ReplicateArgs {
+            variants: vec!["byol".into(), "noise".into()],
+            seeds: 2,
+            episodes: 16,
+            tasks: vec![3],
+            jobs: Some(2),
+            out: out.to_path_buf(),
+            preset: "tiny".into(),
+            set: Vec::new(),
+            summary_only: false,
+            train_bin: None,
+        }
+    }
+
+    #[test]
+    fn the_ci_uses_the_t_distribution() {
+        let (m, c) = mean_ci95(&[1.0, 2.0, 3.0]);
+        assert_eq!(m, 2.0);
+        assert!((c.unwrap() - 4.303 / 3f64.sqrt()).abs() < 1e-12);
+        assert_eq!(mean_ci95(&[0.5]), (0.5, None));
+        assert_eq!(t975(5), 2.571);
+        assert!(t975(1000) > 1.96 && t975(1000) < 1.97);
+    }
+
+    #[test]
+    fn finished_runs_are_skipped_interrupted_ones_resumed_others_refused() {
+        let d = tempfile::tempdir().unwrap();
+        let a = args(d.path());
+        let exp = ExpectedConfig {
+            preset: "tiny".into(),
+            episodes: 16,
+            tasks: vec![3],
+        };
+        let spec = RunSpec {
+            variant: "byol".into(),
+            seed: 1,
+        };
+        assert_eq!(plan(&spec, d.path(), &exp), Plan::Fresh);
+        let dir = spec.dir(d.path());
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut c = TrainConfig::new(Preset::Tiny, Variant::Byol);
+        c.seed = 1;
+        c.total_episodes = 16;
+        c.tasks = vec![3];
+        std::fs::write(dir.join("config.toml"), c.to_toml()).unwrap();
+        assert_eq!(plan(&spec, d.path(), &exp), Plan::Resume);
+        c.total_episodes = 32;
+        std::fs::write(dir.join("config.toml"), c.to_toml()).unwrap();
+        assert!(matches!(plan(&spec, d.path(), &exp), Plan::Refuse(_)));
+        std::fs::write(dir.join("final_eval.json"), "{}").unwrap();
+        assert_eq!(plan(&spec, d.path(), &exp), Plan::Skip);
+        let _ = a;
+    }
+
+    #[test]
+    fn a_failing_run_is_reported_not_dropped() {
+        let d = tempfile::tempdir().unwrap();
+        let mut a = args(d.path());
+        a.train_bin = Some(PathBuf::from("false")); // exits with status 1
+        let outcomes = run(&a, &mut Vec::new()).unwrap();
+        assert_eq!(outcomes.len(), 4);
+        assert!(
+            outcomes
+                .iter()
+                .all(|o| o.status == "failed" && o.error.is_some())
+        );
+        let md = std::fs::read_to_string(d.path().join("summary.md")).unwrap();
+        assert!(
+            md.contains("## Failed runs") && md.contains("noise seed 1"),
+            "{md}"
+        );
+        let json: Summary =
+            serde_json::from_str(&std::fs::read_to_string(d.path().join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(json.variants[0].failed, 2);
+        assert_eq!(json.runs.len(), 4);
+        for f in ["summary.csv", "curves.png", "final.png", "context.png"] {
+            assert!(d.path().join(f).is_file(), "{f}");
+        }
+    }
+}
