@@ -5,7 +5,7 @@ mod common;
 use cawm_core::model::{ModelArch, Preset, TensorName, Variant};
 use cawm_core::rng::Rng;
 use cawm_core::weights::{
-    DType, JsonErrorKind, Precision, Shape, Unsupported, Weights, WeightsError,
+    DType, JsonErrorKind, Precision, Shape, Weights, WeightsError,
 };
 use common::*;
 
@@ -274,7 +274,15 @@ fn metadata_mismatches_are_refused() {
         m.insert("precision".into(), "q8".into());
     }))
     .unwrap_err();
-    assert_eq!(err, WeightsError::Unsupported(Unsupported::Q8Precision));
+    // An f32 file labelled q8: its first tensor is not the q8 format's i8 weights.
+    assert_eq!(
+        err,
+        WeightsError::Dtype {
+            name: name("encoder.conv0.w"),
+            found: DType::F32,
+            expected: DType::I8
+        }
+    );
     let err = load(&with_meta(&|m| {
         m.insert("precision".into(), "bf16".into());
     }))

@@ -13,6 +13,11 @@
 //! [`Agent::begin_episode_with_context`]. The same weights, workspace length and inputs give
 //! bit-identical logits on every run, whatever the workspace held before.
 //!
+//! A `q8` file runs the same API in integer arithmetic (`agent::q8`, formats in
+//! [`crate::weights::q8`]): the same inputs give the same integer logits on every platform.
+//! Its logits are `i32` in Q16 ([`Agent::logits_q8`]); [`Agent::logits`] is empty for it, and
+//! [`Agent::logits_f32_into`] gives the logits of any precision as f32 (for tools).
+//!
 //! ```no_run
 //! use cawm_core::agent::{Agent, workspace_len};
 //! use cawm_core::env::{Cell, Scene};
@@ -31,10 +36,11 @@
 
 mod error;
 mod policy;
+mod q8;
 mod workspace;
 
 pub use error::AgentError;
-pub use workspace::workspace_len;
+pub use workspace::{workspace_len, workspace_len_for};
 
 use crate::env::{
     Action, Cell, OBS_CHANNELS, OBS_SIZE, Observation, SCENE_HEIGHT, SCENE_WIDTH, Scene,
@@ -45,7 +51,9 @@ use crate::nn::linear::{linear, row};
 use crate::nn::lstm::lstm_cell;
 use crate::nn::norm::layer_norm;
 use crate::rng::Rng;
-use crate::weights::{Unsupported, Weights};
+use crate::weights::q8::LOGIT_FRAC_BITS;
+use crate::weights::{Precision, Unsupported, Weights};
+use q8::Q8Layout;
 use workspace::Layout;
 
 /// A CaWM agent running one episode at a time on borrowed weights and workspace.
@@ -54,29 +62,35 @@ pub struct Agent<'w, 'ws> {
     weights: Weights<'w>,
     ws: &'ws mut [f32],
     layout: Layout,
+    /// Set for a q8 file: its layout replaces `layout`.
+    q8: Option<Q8Layout>,
     prev_action: usize,
     context_ready: bool,
 }
 
 impl<'w, 'ws> Agent<'w, 'ws> {
     /// An agent at an episode start. `workspace` needs at least
-    /// [`workspace_len`]`(weights.arch())` f32s (its contents do not matter).
+    /// [`workspace_len_for`]`(weights.arch(), weights.precision())` f32s, which
+    /// [`workspace_len`] covers for every precision (its contents do not matter).
     pub fn new(weights: Weights<'w>, workspace: &'ws mut [f32]) -> Result<Self, AgentError> {
         let arch = *weights.arch();
         if let EncoderArch::ResNet18(_) = arch.encoder {
             return Err(Unsupported::ResNetEncoder.into());
         }
         let layout = Layout::new(&arch);
-        if workspace.len() < layout.total {
+        let q8 = (weights.precision() == Precision::Q8).then(|| Q8Layout::new(&arch));
+        let needed = workspace_len_for(&arch, weights.precision());
+        if workspace.len() < needed {
             return Err(AgentError::WorkspaceSize {
-                needed: layout.total,
+                needed,
                 got: workspace.len(),
             });
         }
         let mut agent = Agent {
             weights,
-            ws: &mut workspace[..layout.total],
+            ws: &mut workspace[..needed],
             layout,
+            q8,
             prev_action: START_TOKEN,
             context_ready: !arch.variant.has_context(),
         };
@@ -96,7 +110,10 @@ impl<'w, 'ws> Agent<'w, 'ws> {
 
     fn reset(&mut self) {
         let l = self.layout;
-        self.ws[l.h..l.gates].fill(0.0);
+        match &self.q8 {
+            Some(q) => q8::reset(self.ws, q),
+            None => self.ws[l.h..l.gates].fill(0.0),
+        }
         self.prev_action = START_TOKEN;
     }
 
@@ -129,33 +146,35 @@ impl<'w, 'ws> Agent<'w, 'ws> {
             });
         }
         self.reset();
-        let at = self.layout.x + arch.feature_dim() + arch.action_embed_dim;
-        self.ws[at..at + context.len()].copy_from_slice(context);
+        if let Some(q) = &self.q8 {
+            q8::set_context(&self.weights, self.ws, q, context);
+        } else {
+            let at = self.layout.x + arch.feature_dim() + arch.action_embed_dim;
+            self.ws[at..at + context.len()].copy_from_slice(context);
+        }
         self.context_ready = true;
         Ok(())
     }
 
     /// Decide the next saccade from the current glimpse (argmax of the actor's logits).
     pub fn decide(&mut self, obs: &Observation) -> Result<Action, AgentError> {
-        self.forward(&obs_input(obs))?;
-        Ok(self.choose(policy::argmax(self.logits())))
+        self.run(&obs_input(obs), None)
     }
 
-    /// As [`Agent::decide`], drawing the action from the softmax of the logits with `rng`.
+    /// As [`Agent::decide`], drawing the action from the softmax of the logits with `rng`
+    /// (for a q8 file, the softmax of its logits converted to f32: sampling uses float).
     pub fn decide_sampled(
         &mut self,
         obs: &Observation,
         rng: &mut Rng,
     ) -> Result<Action, AgentError> {
-        self.forward(&obs_input(obs))?;
-        Ok(self.choose(policy::sample(self.logits(), rng)))
+        self.run(&obs_input(obs), Some(rng))
     }
 
     /// Foveate `scene` at the gaze `cell` and decide: the same action as [`Agent::decide`] on
     /// `env::foveate(scene, cell)`, reading the glimpse's pixels in place.
     pub fn step(&mut self, scene: &Scene<'_>, cell: Cell) -> Result<Action, AgentError> {
-        self.forward(&scene_input(scene, cell))?;
-        Ok(self.choose(policy::argmax(self.logits())))
+        self.run(&scene_input(scene, cell), None)
     }
 
     /// [`Agent::step`] with a sampled action.
@@ -165,19 +184,83 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         cell: Cell,
         rng: &mut Rng,
     ) -> Result<Action, AgentError> {
-        self.forward(&scene_input(scene, cell))?;
-        Ok(self.choose(policy::sample(self.logits(), rng)))
+        self.run(&scene_input(scene, cell), Some(rng))
     }
 
-    /// The actor's 81 logits of the last decision.
+    /// One decision: forward pass, then argmax (or a draw with `rng`).
+    fn run(&mut self, input: &Input<'_>, rng: Option<&mut Rng>) -> Result<Action, AgentError> {
+        if let Some(q) = self.q8 {
+            if !self.context_ready {
+                return Err(AgentError::ContextMissing);
+            }
+            q8::forward(&self.weights, self.ws, &q, input, self.prev_action);
+            let index = match rng {
+                None => q8::argmax(q8::logits(self.ws, &q)),
+                Some(rng) => {
+                    let mut f = [0.0f32; crate::env::NUM_ACTIONS];
+                    let n = self.logits_f32_into(&mut f);
+                    policy::sample(&f[..n], rng)
+                }
+            };
+            return Ok(self.choose(index));
+        }
+        self.forward(input)?;
+        let index = match rng {
+            None => policy::argmax(self.logits()),
+            Some(rng) => policy::sample(self.logits(), rng),
+        };
+        Ok(self.choose(index))
+    }
+
+    /// The actor's 81 logits of the last decision (f32 and f16 files; empty for a q8 file, see
+    /// [`Agent::logits_q8`] and [`Agent::logits_f32_into`]).
     pub fn logits(&self) -> &[f32] {
+        if self.q8.is_some() {
+            return &[];
+        }
         &self.ws[self.layout.logits..self.layout.total]
     }
 
-    /// The LSTM state `(h, c)` after the last decision.
+    /// The 81 integer logits of the last decision of a q8 file, in Q16 (`value = q / 2^16`;
+    /// `None` for other precisions). The action is the lowest index of the largest one.
+    pub fn logits_q8(&self) -> Option<&[i32]> {
+        self.q8.as_ref().map(|q| q8::logits(self.ws, q))
+    }
+
+    /// The logits of the last decision as f32 for any precision (a q8 file's `q / 2^16`,
+    /// exactly), written into the start of `out`; returns how many were written (81, or fewer
+    /// when `out` is shorter). For tools: the decision itself never needs it.
+    pub fn logits_f32_into(&self, out: &mut [f32]) -> usize {
+        match self.logits_q8() {
+            Some(q) => {
+                let scale = 1.0 / (1u32 << LOGIT_FRAC_BITS) as f32;
+                for (o, &v) in out.iter_mut().zip(q) {
+                    *o = v as f32 * scale;
+                }
+                q.len().min(out.len())
+            }
+            None => {
+                let l = self.logits();
+                let n = l.len().min(out.len());
+                out[..n].copy_from_slice(&l[..n]);
+                n
+            }
+        }
+    }
+
+    /// The LSTM state `(h, c)` after the last decision (empty for a q8 file, see
+    /// [`Agent::state_q8`]).
     pub fn state(&self) -> (&[f32], &[f32]) {
+        if self.q8.is_some() {
+            return (&[], &[]);
+        }
         let l = self.layout;
         (&self.ws[l.h..l.c], &self.ws[l.c..l.gates])
+    }
+
+    /// A q8 file's LSTM state `(h, c)` in Q15 (`value = q / 2^15`); `None` for other precisions.
+    pub fn state_q8(&self) -> Option<(&[i16], &[i32])> {
+        self.q8.as_ref().map(|q| q8::state(self.ws, q))
     }
 
     /// Make `action` the previous action `a_{t-1}` of the next decision (its embedding feeds

@@ -5,6 +5,7 @@
 //! `[z, e(a), c_task]`, `h`, `c`, the gates `[4 * hidden]` and the 81 logits.
 
 use crate::model::{EncoderArch, ModelArch};
+use crate::weights::Precision;
 
 /// Offsets and lengths of the workspace regions for one architecture.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -82,7 +83,31 @@ impl Layout {
 /// For the `paper` preset (ResNet-18, not run by this core yet) it counts the LSTM and head
 /// regions only.
 pub const fn workspace_len(arch: &ModelArch) -> usize {
-    Layout::new(arch).total
+    max(
+        Layout::new(arch).total,
+        super::q8::Q8Layout::new(arch).total,
+    )
+}
+
+/// Length in f32 of the workspace for `arch` at one precision: what [`workspace_len`] gives
+/// for f32 and f16 files, and much less for a q8 file (its activations are bytes, packed four to
+/// an f32 slot), for firmware that links one q8 agent:
+///
+/// ```
+/// use cawm_core::agent::{workspace_len, workspace_len_for};
+/// use cawm_core::model::{ModelArch, Preset, Variant};
+/// use cawm_core::weights::Precision;
+///
+/// const SMALL: ModelArch = ModelArch::new(Preset::Small, Variant::Byol);
+/// static WORKSPACE: [f32; workspace_len_for(&SMALL, Precision::Q8)] =
+///     [0.0; workspace_len_for(&SMALL, Precision::Q8)];
+/// assert!(WORKSPACE.len() * 3 < workspace_len(&SMALL));
+/// ```
+pub const fn workspace_len_for(arch: &ModelArch, precision: Precision) -> usize {
+    match precision {
+        Precision::Q8 => super::q8::Q8Layout::new(arch).total,
+        Precision::F32 | Precision::F16 => Layout::new(arch).total,
+    }
 }
 
 #[cfg(test)]

@@ -18,6 +18,7 @@ pub(crate) mod kernel;
 pub(crate) mod linear;
 pub(crate) mod lstm;
 pub(crate) mod norm;
+pub(crate) mod q8;
 pub(crate) mod simd;
 
 /// Run `$body` with `$e` bound to the element type of `$dtype` (`F16`, else `F32`).

@@ -9,7 +9,8 @@ use core::fmt;
 /// A feature a file or architecture asks for that this core does not run yet.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Unsupported {
-    /// `q8` files (integer fixed point) are not loaded yet.
+    /// A `q8` file for an architecture whose integer accumulators could overflow `i32` (no
+    /// preset with a conv encoder; see `weights::q8`).
     Q8Precision,
     /// The ResNet-18 encoder of the `paper` preset has no forward pass in the core yet.
     ResNetEncoder,
@@ -21,7 +22,9 @@ pub enum Unsupported {
 impl fmt::Display for Unsupported {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
-            Unsupported::Q8Precision => "q8 precision is not supported by this core yet",
+            Unsupported::Q8Precision => {
+                "q8 precision is not supported for this architecture (i32 accumulators could overflow)"
+            }
             Unsupported::ResNetEncoder => {
                 "the ResNet-18 encoder (paper preset) is not supported by this core yet"
             }
@@ -137,6 +140,15 @@ pub enum WeightsError {
         /// Flat index of the first such element.
         index: usize,
     },
+    /// A q8 tensor's value outside the range its role allows (`weights::q8`).
+    Q8Value {
+        /// Its name.
+        name: TensorName,
+        /// Flat index of the first such element.
+        index: usize,
+        /// What is wrong with it.
+        what: &'static str,
+    },
 }
 
 impl From<JsonError> for WeightsError {
@@ -210,6 +222,9 @@ impl fmt::Display for WeightsError {
             }
             WeightsError::NonFinite { name, index } => {
                 write!(f, "tensor {name}: element {index} is NaN or infinite")
+            }
+            WeightsError::Q8Value { name, index, what } => {
+                write!(f, "tensor {name}: element {index}: {what}")
             }
         }
     }

@@ -2,8 +2,9 @@
 
 use super::header::{DType, Header, Shape, TensorInfo};
 use super::metadata::{self, Precision};
+use super::q8::{Q8Kind, SHIFT_RANGE, for_each_q8_tensor};
 use super::{Unsupported, WeightsError};
-use crate::model::{EncoderArch, MAX_CONV_LAYERS, ModelArch, TensorName, TensorSpec};
+use crate::model::{EncoderArch, MAX_CONV_LAYERS, ModelArch, TensorName};
 
 /// A tensor's bytes in the caller's buffer (little-endian, row-major), with its element type.
 /// Checked at load: the length is `len * dtype.size()` and every element is finite.
@@ -71,6 +72,30 @@ pub(crate) struct ConvTensors<'a> {
     pub(crate) b: Tensor<'a>,
 }
 
+/// The extra tensors of a q8 file's decision path (empty for f32 and f16 files): see
+/// [`crate::weights::q8`].
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Q8Tensors<'a> {
+    /// `encoder.conv{i}.requant`.
+    pub(crate) conv_rq: [Tensor<'a>; MAX_CONV_LAYERS],
+    pub(crate) fc_rq: Tensor<'a>,
+    pub(crate) norm_eps: Tensor<'a>,
+    pub(crate) x_scale: Tensor<'a>,
+    pub(crate) lstm_rq: Tensor<'a>,
+    pub(crate) actor_rq: Tensor<'a>,
+}
+
+impl Q8Tensors<'_> {
+    const EMPTY: Q8Tensors<'static> = Q8Tensors {
+        conv_rq: [Tensor::EMPTY; MAX_CONV_LAYERS],
+        fc_rq: Tensor::EMPTY,
+        norm_eps: Tensor::EMPTY,
+        x_scale: Tensor::EMPTY,
+        lstm_rq: Tensor::EMPTY,
+        actor_rq: Tensor::EMPTY,
+    };
+}
+
 /// A validated weight file: the architecture and precision from its metadata, and the tensors
 /// of the decision path borrowed from the file's bytes.
 ///
@@ -96,6 +121,7 @@ pub struct Weights<'a> {
     pub(crate) lstm_b: Tensor<'a>,
     pub(crate) actor_w: Tensor<'a>,
     pub(crate) actor_b: Tensor<'a>,
+    pub(crate) q8: Q8Tensors<'a>,
 }
 
 impl<'a> Weights<'a> {
@@ -118,10 +144,36 @@ impl<'a> Weights<'a> {
             });
         }
         let (arch, precision) = metadata::check(&header, expected)?;
-        let dtype = precision
-            .dtype()
-            .ok_or(WeightsError::Unsupported(Unsupported::Q8Precision))?;
-        check_tensors(&header, &arch, dtype)?;
+        match precision.dtype() {
+            Some(dtype) => check_tensors(&header, &arch, &|f| {
+                arch.for_each_tensor(|s| {
+                    f(&FileSpec {
+                        name: s.name,
+                        shape: s.shape(),
+                        dtype,
+                        kind: None,
+                    })
+                })
+            })?,
+            None => {
+                if let EncoderArch::ResNet18(_) = arch.encoder {
+                    return Err(WeightsError::Unsupported(Unsupported::ResNetEncoder));
+                }
+                if !q8_fits(&arch) {
+                    return Err(WeightsError::Unsupported(Unsupported::Q8Precision));
+                }
+                check_tensors(&header, &arch, &|f| {
+                    for_each_q8_tensor(&arch, |s| {
+                        f(&FileSpec {
+                            name: s.name,
+                            shape: s.shape(),
+                            dtype: s.dtype,
+                            kind: Some(s.kind),
+                        })
+                    })
+                })?
+            }
+        }
         let get = |name: TensorName| lookup(&header, name.as_str()).unwrap_or(Tensor::EMPTY);
         let mut convs = [ConvTensors {
             w: Tensor::EMPTY,
@@ -135,6 +187,22 @@ impl<'a> Weights<'a> {
             }
         }
         let named = |s: &str| get(TensorName::new(s));
+        let mut q8 = Q8Tensors::EMPTY;
+        if precision == Precision::Q8 {
+            if let EncoderArch::Conv { convs: stack, .. } = arch.encoder {
+                for (i, t) in q8.conv_rq.iter_mut().take(stack.num_layers()).enumerate() {
+                    *t = get(TensorName::new("encoder")
+                        .join("conv")
+                        .index(i)
+                        .join("requant"));
+                }
+            }
+            q8.fc_rq = named("encoder.fc.requant");
+            q8.norm_eps = named("encoder.norm.eps");
+            q8.x_scale = named("wm.lstm.x_scale");
+            q8.lstm_rq = named("wm.lstm.requant");
+            q8.actor_rq = named("policy.actor.requant");
+        }
         Ok(Weights {
             arch,
             precision,
@@ -150,6 +218,7 @@ impl<'a> Weights<'a> {
             lstm_b: named("wm.lstm.b"),
             actor_w: named("policy.actor.w"),
             actor_b: named("policy.actor.b"),
+            q8,
         })
     }
 
@@ -186,32 +255,56 @@ fn lookup<'a>(header: &Header<'a>, name: &str) -> Option<Tensor<'a>> {
     })
 }
 
-fn spec_of(arch: &ModelArch, name: &str) -> Option<TensorSpec> {
-    let mut found = None;
-    arch.for_each_tensor(|s| {
-        if found.is_none() && s.name.as_str() == name {
-            found = Some(*s);
-        }
-    });
-    found
+/// What the loader expects of one tensor: from [`ModelArch::for_each_tensor`] with the
+/// precision's dtype, or from [`for_each_q8_tensor`].
+struct FileSpec<'s> {
+    name: TensorName,
+    shape: &'s [usize],
+    dtype: DType,
+    /// The value checks of a q8 tensor.
+    kind: Option<Q8Kind>,
 }
 
-/// Every entry is an architecture tensor of the right dtype, shape and length, inside the data
-/// section, overlapping no other, finite; and none is missing.
-fn check_tensors(header: &Header<'_>, arch: &ModelArch, dtype: DType) -> Result<(), WeightsError> {
+/// Calls its argument once per expected tensor, in file order.
+type Specs<'f> = dyn Fn(&mut dyn FnMut(&FileSpec<'_>)) + 'f;
+
+fn spec_of<R>(specs: &Specs<'_>, name: &str, f: impl FnOnce(&FileSpec<'_>) -> R) -> Option<R> {
+    let mut f = Some(f);
+    let mut out = None;
+    specs(&mut |s| {
+        if s.name.as_str() == name
+            && let Some(f) = f.take()
+        {
+            out = Some(f(s));
+        }
+    });
+    out
+}
+
+/// Every entry is an expected tensor of the right dtype, shape and length, inside the data
+/// section, overlapping no other, finite (and, in a q8 file, in its kind's range); and none is
+/// missing.
+fn check_tensors(
+    header: &Header<'_>,
+    arch: &ModelArch,
+    specs: &Specs<'_>,
+) -> Result<(), WeightsError> {
     let data = header.data();
     let mut count = 0usize;
     for (i, t) in header.entries().enumerate() {
         let name = TensorName::truncated(t.name);
-        let spec = spec_of(arch, t.name).ok_or(WeightsError::UnexpectedTensor { name })?;
         // Names are known and distinct up to here, so `i` stays below the architecture's
         // tensor count: the scan of earlier entries is bounded by it, whatever the file holds.
+        let kind = spec_of(specs, t.name, |spec| {
+            check_one(&t, spec, data.len()).map(|()| spec.kind)
+        })
+        .ok_or(WeightsError::UnexpectedTensor { name })?;
         for u in header.entries().take(i) {
             if u.name == t.name {
                 return Err(WeightsError::DuplicateTensor { name });
             }
         }
-        check_one(&t, &spec, dtype, data.len())?;
+        let kind = kind?;
         for u in header.entries().take(i) {
             if t.start < t.end && u.start < u.end && t.start < u.end && u.start < t.end {
                 return Err(WeightsError::Overlap {
@@ -226,13 +319,18 @@ fn check_tensors(header: &Header<'_>, arch: &ModelArch, dtype: DType) -> Result<
             .zip(usize::try_from(t.end).ok())
             .and_then(|(s, e)| data.get(s..e))
             .unwrap_or(&[]);
-        if let Some(index) = first_non_finite(dtype, bytes) {
+        if let Some(index) = first_non_finite(t.dtype, bytes) {
             return Err(WeightsError::NonFinite { name, index });
+        }
+        if let Some(kind) = kind
+            && let Some((index, what)) = first_out_of_range(kind, t.shape, bytes)
+        {
+            return Err(WeightsError::Q8Value { name, index, what });
         }
         count += 1;
     }
     let mut missing = None;
-    arch.for_each_tensor(|s| {
+    specs(&mut |s| {
         if missing.is_none() && !header.entries().any(|t| t.name == s.name.as_str()) {
             missing = Some(s.name);
         }
@@ -240,25 +338,79 @@ fn check_tensors(header: &Header<'_>, arch: &ModelArch, dtype: DType) -> Result<
     match missing {
         Some(name) => Err(WeightsError::MissingTensor { name }),
         None => {
-            debug_assert_eq!(count, arch_tensor_count(arch));
+            let _ = arch;
+            let mut expected = 0;
+            specs(&mut |_| expected += 1);
+            debug_assert_eq!(count, expected);
             Ok(())
         }
     }
 }
 
-fn arch_tensor_count(arch: &ModelArch) -> usize {
-    let mut n = 0;
-    arch.for_each_tensor(|_| n += 1);
-    n
+/// Whether the integer kernels' accumulators provably fit `i32` for `arch` (see
+/// [`crate::weights::q8`]): every preset with a conv encoder does.
+const fn q8_fits(arch: &ModelArch) -> bool {
+    const I32: u64 = i32::MAX as u64;
+    let EncoderArch::Conv { convs, feature_dim } = arch.encoder else {
+        return false;
+    };
+    let mut i = 0;
+    while i < convs.num_layers() {
+        let l = convs.layer(i);
+        if (l.in_channels * l.kernel * l.kernel) as u64 * 255 * 127 > I32 {
+            return false;
+        }
+        i += 1;
+    }
+    let h = arch.lstm.hidden as u64;
+    convs.flat_dim(arch.obs_size) as u64 * 255 * 127 <= I32
+        && arch.lstm.input_dim as u64 * 127 * 127 <= I32
+        && h * 127 * 32767 <= I32
+        && feature_dim <= 512
 }
 
-fn check_one(
-    t: &TensorInfo<'_>,
-    spec: &TensorSpec,
-    dtype: DType,
-    data_len: usize,
-) -> Result<(), WeightsError> {
-    let name = spec.name;
+/// The first element of a q8 tensor outside its kind's range, with what the range is.
+fn first_out_of_range(kind: Q8Kind, shape: Shape, bytes: &[u8]) -> Option<(usize, &'static str)> {
+    let i32s = || {
+        bytes
+            .chunks_exact(4)
+            .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    };
+    match kind {
+        Q8Kind::Weight => bytes
+            .iter()
+            .position(|&b| b as i8 == i8::MIN)
+            .map(|i| (i, "i8 weight -128 (the range is -127..=127)")),
+        Q8Kind::Bias => None,
+        Q8Kind::Requant => {
+            let width = shape.dims().get(1).copied().unwrap_or(2) as usize;
+            i32s().enumerate().find_map(|(i, v)| {
+                let shift = i % width == width - 1;
+                if shift && !(SHIFT_RANGE.0..=SHIFT_RANGE.1).contains(&v) {
+                    Some((i, "requant shift outside 1..=62"))
+                } else if !shift && v < 0 {
+                    Some((i, "negative requant multiplier"))
+                } else {
+                    None
+                }
+            })
+        }
+        Q8Kind::Eps => bytes
+            .chunks_exact(8)
+            .position(|b| {
+                let v = i64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]);
+                !(0..=1i64 << 62).contains(&v)
+            })
+            .map(|i| (i, "layer-norm eps outside 0..=2^62")),
+        Q8Kind::Scale => bytes
+            .chunks_exact(4)
+            .position(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]) <= 0.0)
+            .map(|i| (i, "scale not positive")),
+    }
+}
+
+fn check_one(t: &TensorInfo<'_>, spec: &FileSpec<'_>, data_len: usize) -> Result<(), WeightsError> {
+    let (name, dtype) = (spec.name, spec.dtype);
     if t.dtype != dtype {
         return Err(WeightsError::Dtype {
             name,
@@ -266,7 +418,7 @@ fn check_one(
             expected: dtype,
         });
     }
-    let expected_shape = Shape::new(spec.shape());
+    let expected_shape = Shape::new(spec.shape);
     if t.shape != expected_shape {
         return Err(WeightsError::Shape {
             name,
@@ -275,7 +427,8 @@ fn check_one(
         });
     }
     // The shape equals the architecture's, so this product is small and exact.
-    let expected = (spec.num_elements() as u64).saturating_mul(dtype.size() as u64);
+    let elements: usize = spec.shape.iter().product();
+    let expected = (elements as u64).saturating_mul(dtype.size() as u64);
     let bytes = t.end.saturating_sub(t.start);
     if t.end < t.start || bytes != expected {
         return Err(WeightsError::DataLength {

@@ -6,7 +6,7 @@
 
 use super::header::{DType, Header};
 use super::text::Text;
-use super::{Unsupported, WeightsError};
+use super::WeightsError;
 use crate::model::{EncoderArch, ModelArch, Preset, Variant};
 use core::fmt::{self, Write};
 
@@ -20,7 +20,7 @@ pub enum Precision {
     F32,
     /// Every tensor `F16` (half storage, f32 arithmetic).
     F16,
-    /// Integer fixed point (not loaded by this core yet).
+    /// Integer fixed point: `i8` weights, integer activations (see [`crate::weights::q8`]).
     Q8,
 }
 
@@ -152,9 +152,6 @@ pub(crate) fn check(
     }
     let p = required(header, KEY_PRECISION)?;
     let precision = Precision::from_name(p).ok_or(mismatch(KEY_PRECISION, p, "f32 | f16 | q8"))?;
-    if precision == Precision::Q8 {
-        return Err(WeightsError::Unsupported(Unsupported::Q8Precision));
-    }
     let p = required(header, KEY_PRESET)?;
     let v = required(header, KEY_VARIANT)?;
     let arch = match expected {

@@ -8,13 +8,14 @@
 //! section) and `__metadata__` to string key/values. This core accepts a file when:
 //!
 //! - `__metadata__` holds every key of [`for_each_metadata`] with exactly its value:
-//!   `format_version` (`"1"`), `precision` (`f32` | `f16`; `q8` is refused as
-//!   [`Unsupported::Q8Precision`] for now), `preset`, `variant`, `encoder` (e.g.
+//!   `format_version` (`"1"`), `precision` (`f32` | `f16` | `q8`), `preset`, `variant`, `encoder` (e.g.
 //!   `conv:32k8s4p0,64k4s2p0,64k3s1p0`) and the dimensions as decimal strings. Other keys are
 //!   ignored.
 //! - The tensors are exactly those of [`ModelArch::for_each_tensor`](crate::model::ModelArch)
 //!   (decision and training-only ones), each once, with that exact name and shape, and the dtype
-//!   of the precision (`F32` everywhere, or `F16` everywhere).
+//!   of the precision (`F32` everywhere, or `F16` everywhere); for `q8`, exactly those of
+//!   [`q8::for_each_q8_tensor`] (the decision path in integers, with its requantization
+//!   multipliers: the layout is documented in [`q8`]), each value in its role's range.
 //! - Each tensor's `data_offsets` span exactly `elements * dtype size` bytes inside the data
 //!   section, no two tensors share a byte (holes and any order are allowed), and every weight is
 //!   finite (no NaN, no infinity).
@@ -33,6 +34,7 @@ pub mod header;
 pub mod json;
 mod load;
 pub mod metadata;
+pub mod q8;
 mod text;
 
 pub use error::{Unsupported, WeightsError};

@@ -1,0 +1,270 @@
+//! Convolution + bias + ReLU + requantization to `u8`, by rows of im2col patches (as the f32
+//! kernel): the patches of one output row are gathered as `u8` (`[out_side, in * k * k]`, each
+//! patch in the weight's `[in, kh, kw]` order), then every channel's `i8` row is dotted with four
+//! patches at a time. The first layer reads the raw pixels (scale 1/255) of the HWC image.
+
+use super::dot::dotn;
+use super::{as_i8, i32_at, requant, requant_row};
+use crate::model::ConvLayer;
+
+/// The input of a q8 convolution: one `side x side` image of `u8` values.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Input<'a> {
+    /// `[channels, side, side]`.
+    Chw {
+        /// The planes.
+        data: &'a [u8],
+        /// Side in pixels.
+        side: usize,
+    },
+    /// A `side x side` window of an HWC `u8` image of `width x height` pixels: window pixel
+    /// `(x, y)` is image pixel `(x0 + x, y0 + y)`, 0 outside the image.
+    Hwc {
+        /// RGB bytes, row-major.
+        pixels: &'a [u8],
+        /// Image width.
+        width: usize,
+        /// Image height.
+        height: usize,
+        /// Window origin, image x.
+        x0: i32,
+        /// Window origin, image y.
+        y0: i32,
+        /// Window side.
+        side: usize,
+    },
+}
+
+impl Input<'_> {
+    fn side(&self) -> usize {
+        match *self {
+            Input::Chw { side, .. } | Input::Hwc { side, .. } => side,
+        }
+    }
+}
+
+/// The `k` offsets `a..b` of a patch starting at `start` that land in `lo..hi`.
+#[inline]
+fn valid_range(start: isize, k: usize, lo: isize, hi: isize) -> (usize, usize) {
+    let a = (lo - start).clamp(0, k as isize) as usize;
+    let b = (hi - start).clamp(a as isize, k as isize) as usize;
+    (a, b)
+}
+
+fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patches: &mut [u8]) {
+    let (k, s, p) = (layer.kernel, layer.stride as isize, layer.padding as isize);
+    let kk = layer.in_channels * k * k;
+    let iy0 = oy as isize * s - p;
+    for ox in 0..os {
+        let patch = &mut patches[ox * kk..(ox + 1) * kk];
+        let ix0 = ox as isize * s - p;
+        match *input {
+            Input::Chw { data, side } => {
+                let (xa, xb) = valid_range(ix0, k, 0, side as isize);
+                let (ya, yb) = valid_range(iy0, k, 0, side as isize);
+                for c in 0..layer.in_channels {
+                    for ky in 0..k {
+                        let dst = &mut patch[(c * k + ky) * k..(c * k + ky + 1) * k];
+                        if ky < ya || ky >= yb || xa == xb {
+                            dst.fill(0);
+                            continue;
+                        }
+                        let iy = (iy0 + ky as isize) as usize;
+                        let row = &data[(c * side + iy) * side..(c * side + iy + 1) * side];
+                        dst[..xa].fill(0);
+                        let x = (ix0 + xa as isize) as usize;
+                        dst[xa..xb].copy_from_slice(&row[x..x + (xb - xa)]);
+                        dst[xb..].fill(0);
+                    }
+                }
+            }
+            Input::Hwc {
+                pixels,
+                width,
+                height,
+                x0,
+                y0,
+                side,
+            } => {
+                let (wx0, wy0) = (x0 as isize, y0 as isize);
+                let x_hi = (side as isize).min(width as isize - wx0);
+                let y_hi = (side as isize).min(height as isize - wy0);
+                let (xa, xb) = valid_range(ix0, k, (-wx0).max(0), x_hi);
+                let (ya, yb) = valid_range(iy0, k, (-wy0).max(0), y_hi);
+                for c in 0..layer.in_channels {
+                    for ky in 0..k {
+                        let dst = &mut patch[(c * k + ky) * k..(c * k + ky + 1) * k];
+                        if ky < ya || ky >= yb || xa == xb {
+                            dst.fill(0);
+                            continue;
+                        }
+                        let y = (wy0 + iy0 + ky as isize) as usize;
+                        let x = (wx0 + ix0 + xa as isize) as usize;
+                        let first = (y * width + x) * 3 + c;
+                        dst[..xa].fill(0);
+                        for (d, px) in dst[xa..xb]
+                            .iter_mut()
+                            .zip(pixels[first..].iter().step_by(3))
+                        {
+                            *d = *px;
+                        }
+                        dst[xb..].fill(0);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `out = clamp(requant(conv(input, w) + b), 0, 255)` (`[out_channels, out_side, out_side]`);
+/// `w` I8 `[o, in, k, k]`, `b` I32 `[o]`, `rq` I32 `[o, 2]` as file bytes; `patches` holds at
+/// least `out_side * in * k * k` bytes.
+pub(crate) fn conv2d_relu_q8(
+    layer: &ConvLayer,
+    input: &Input<'_>,
+    w: &[u8],
+    b: &[u8],
+    rq: &[u8],
+    patches: &mut [u8],
+    out: &mut [u8],
+) {
+    let os = layer.out_size(input.side());
+    let kk = layer.in_channels * layer.kernel * layer.kernel;
+    let w = as_i8(w);
+    let patches = &mut patches[..os * kk];
+    for oy in 0..os {
+        fill_patches(layer, input, oy, os, patches);
+        let patch = |ox: usize| &patches[ox * kk..(ox + 1) * kk];
+        for o in 0..layer.out_channels {
+            let wrow = &w[o * kk..(o + 1) * kk];
+            let bias = i32_at(b, o) as i64;
+            let (m, shift) = requant_row(rq, o);
+            let q = |acc: i32| requant(acc as i64 + bias, m, shift).clamp(0, 255) as u8;
+            let orow = &mut out[(o * os + oy) * os..(o * os + oy + 1) * os];
+            let mut ox = 0;
+            while ox + 4 <= os {
+                let r = dotn::<u8, 4>(
+                    wrow,
+                    [patch(ox), patch(ox + 1), patch(ox + 2), patch(ox + 3)],
+                );
+                for n in 0..4 {
+                    orow[ox + n] = q(r[n]);
+                }
+                ox += 4;
+            }
+            while ox < os {
+                orow[ox] = q(dotn::<u8, 1>(wrow, [patch(ox)])[0]);
+                ox += 1;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use crate::rng::Rng;
+    use std::vec;
+    use std::vec::Vec;
+
+    /// The textbook integer loop.
+    fn conv_ref(
+        l: &ConvLayer,
+        x: &[u8],
+        side: usize,
+        w: &[i8],
+        b: &[i32],
+        rq: &[(i32, u32)],
+    ) -> Vec<u8> {
+        let os = l.out_size(side);
+        let mut out = vec![0u8; l.out_channels * os * os];
+        for o in 0..l.out_channels {
+            for oy in 0..os {
+                for ox in 0..os {
+                    let mut s = 0i64;
+                    for c in 0..l.in_channels {
+                        for ky in 0..l.kernel {
+                            for kx in 0..l.kernel {
+                                let iy = (oy * l.stride + ky) as isize - l.padding as isize;
+                                let ix = (ox * l.stride + kx) as isize - l.padding as isize;
+                                if iy < 0 || ix < 0 || iy >= side as isize || ix >= side as isize {
+                                    continue;
+                                }
+                                let wi = ((o * l.in_channels + c) * l.kernel + ky) * l.kernel + kx;
+                                s += w[wi] as i64
+                                    * x[(c * side + iy as usize) * side + ix as usize] as i64;
+                            }
+                        }
+                    }
+                    let v = requant(s + b[o] as i64, rq[o].0, rq[o].1);
+                    out[(o * os + oy) * os + ox] = v.clamp(0, 255) as u8;
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn conv_equals_the_integer_reference_with_padding_and_from_a_scene_window() {
+        let mut rng = Rng::seed(12);
+        let layer = ConvLayer {
+            in_channels: 3,
+            out_channels: 6,
+            kernel: 4,
+            stride: 2,
+            padding: 1,
+        };
+        let (width, height, side) = (40usize, 30usize, 17usize);
+        let pixels: Vec<u8> = (0..width * height * 3)
+            .map(|_| rng.below(256) as u8)
+            .collect();
+        let (x0, y0) = (-3i32, -5i32);
+        let mut chw = vec![0u8; 3 * side * side];
+        for c in 0..3 {
+            for y in 0..side {
+                for x in 0..side {
+                    let (ix, iy) = (x as i32 + x0, y as i32 + y0);
+                    if ix >= 0 && iy >= 0 && (ix as usize) < width && (iy as usize) < height {
+                        chw[(c * side + y) * side + x] =
+                            pixels[(iy as usize * width + ix as usize) * 3 + c];
+                    }
+                }
+            }
+        }
+        let w: Vec<i8> = (0..layer.weight_len())
+            .map(|_| (rng.below(255) as i32 - 127) as i8)
+            .collect();
+        let b: Vec<i32> = (0..6).map(|_| rng.below(20000) as i32 - 10000).collect();
+        let rq: Vec<(i32, u32)> = (0..6).map(|o| ((1 << 30) + o * 12345, 38)).collect();
+        let wb: Vec<u8> = w.iter().map(|&v| v as u8).collect();
+        let bb: Vec<u8> = b.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let rb: Vec<u8> = rq
+            .iter()
+            .flat_map(|&(m, s)| [m.to_le_bytes(), (s as i32).to_le_bytes()])
+            .flatten()
+            .collect();
+        let expected = conv_ref(&layer, &chw, side, &w, &b, &rq);
+        assert!(
+            expected.iter().any(|&v| v > 0 && v < 255),
+            "a test that exercises the range"
+        );
+        let os = layer.out_size(side);
+        let mut patches = vec![0xAAu8; os * 48];
+        for input in [
+            Input::Chw { data: &chw, side },
+            Input::Hwc {
+                pixels: &pixels,
+                width,
+                height,
+                x0,
+                y0,
+                side,
+            },
+        ] {
+            let mut out = vec![0x55u8; expected.len()];
+            conv2d_relu_q8(&layer, &input, &wb, &bb, &rb, &mut patches, &mut out);
+            assert_eq!(out, expected);
+        }
+    }
+}

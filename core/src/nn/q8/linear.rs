@@ -1,0 +1,45 @@
+//! Linear layers `y = requant(W x + b)` with `i8` weights `[out, in]`, clamped to a range.
+
+use super::dot::{Widen, dot};
+use super::{as_i8, i32_at, requant, requant_row};
+
+/// `y[r] = clamp(requant(W[r] . x + b[r]), lo, hi)`: `w` I8 `[y.len(), x.len()]`, `b` I32,
+/// `rq` I32 `[y.len(), 2]` (file bytes).
+pub(crate) fn linear_q8<X: Widen>(
+    w: &[u8],
+    b: &[u8],
+    rq: &[u8],
+    x: &[X],
+    y: &mut [i32],
+    (lo, hi): (i64, i64),
+) {
+    let w = as_i8(w);
+    for (r, (yr, wr)) in y.iter_mut().zip(w.chunks_exact(x.len().max(1))).enumerate() {
+        let (m, shift) = requant_row(rq, r);
+        let acc = dot(wr, x) as i64 + i32_at(b, r) as i64;
+        *yr = requant(acc, m, shift).clamp(lo, hi) as i32;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::q8::dot::dot_ref;
+
+    #[test]
+    fn linear_requantizes_each_row_with_its_own_multiplier() {
+        // Row 0: 2*10 - 3*20 = -40, + bias 100 = 60, times 0.25 (M 2^30, shift 32) = 15.
+        // Row 1: 1*10 + 1*20 = 30, + 0 = 30, times 1.5 (3 * 2^29, shift 30) = 45, clamped to 40.
+        let w: [u8; 4] = [2, (-3i8) as u8, 1, 1];
+        let b: [u8; 8] = [100, 0, 0, 0, 0, 0, 0, 0];
+        let mut rq = [0u8; 16];
+        rq[..4].copy_from_slice(&(1i32 << 30).to_le_bytes());
+        rq[4..8].copy_from_slice(&32i32.to_le_bytes());
+        rq[8..12].copy_from_slice(&(3i32 << 29).to_le_bytes());
+        rq[12..].copy_from_slice(&30i32.to_le_bytes());
+        let mut y = [0i32; 2];
+        linear_q8(&w, &b, &rq, &[10u8, 20], &mut y, (0, 40));
+        assert_eq!(y, [15, 40]);
+        assert_eq!(dot_ref(as_i8(&w[..2]), &[10u8, 20]), -40);
+    }
+}
