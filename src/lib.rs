@@ -4,6 +4,8 @@
 
 use std::path::PathBuf;
 
+pub mod latency;
+
 /// The shipped `assets/` folder (scenes and `tasks.toml`), found from this crate's manifest.
 pub fn assets_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets")

@@ -1,0 +1,110 @@
+//! Latency of one saccade decision (`Agent::step`: foveation, encoder, LSTM step, actor,
+//! argmax), batch 1, one thread, per preset x precision, on the tests' pseudo-random weights
+//! (latency does not depend on their values).
+//!
+//! ```sh
+//! RUSTFLAGS="-C target-cpu=native" CARGO_TARGET_DIR=target/native cargo bench --bench decision
+//! ```
+//!
+//! Without the flags an x86_64 build runs the portable kernels (`cawm_core::KERNEL_PATH` is
+//! printed). Besides criterion's estimate of the mean, each case times `DECISIONS` (default 3000)
+//! individual decisions after a warm-up and prints p50 / p99 / max and the fraction of one
+//! core's f32 arithmetic limit (`cawm::latency::PEAK_F32_FLOPS`) that the median reaches.
+//! Filter cases as criterion does (`cargo bench --bench decision -- small/f16`).
+//!
+//! Not in this bench: burn-flex batch-1 inference of the same weights, which needs the trainer
+//! (burn) built under the bench profile (thin LTO, one codegen unit).
+
+#[path = "../core/tests/common/mod.rs"]
+#[allow(dead_code)]
+mod common;
+
+use cawm::latency::{Percentiles, decision_macs, fraction_of_limit};
+use cawm_core::agent::{Agent, workspace_len};
+use cawm_core::env::{Cell, Scene};
+use cawm_core::model::{ModelArch, Preset, Variant};
+use cawm_core::weights::{Precision, Weights};
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+use std::time::Instant;
+
+/// Every (preset, precision) timed; q8 joins when the fixtures write q8 files.
+const CASES: [(Preset, Precision); 4] = [
+    (Preset::Tiny, Precision::F32),
+    (Preset::Tiny, Precision::F16),
+    (Preset::Small, Precision::F32),
+    (Preset::Small, Precision::F16),
+];
+
+fn decisions(c: &mut Criterion) {
+    let scene_px = common::test_scene(1);
+    let scene = Scene::new(&scene_px).unwrap();
+    let runs: usize = std::env::var("DECISIONS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3000);
+    let filter: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
+    let mut table = Vec::new();
+    let mut g = c.benchmark_group("decision");
+    for (preset, precision) in CASES {
+        let id = format!("{}/{}", preset.name(), precision.name());
+        if !filter.is_empty() && !filter.iter().any(|f| id.contains(f.as_str())) {
+            continue;
+        }
+        let arch = ModelArch::new(preset, Variant::Byol);
+        let file = common::valid_file(&arch, precision, 1);
+        let weights = Weights::from_bytes(&file).unwrap();
+        let mut ws = vec![0.0f32; workspace_len(&arch)];
+        let mut agent = Agent::new(weights, &mut ws).unwrap();
+        let mut cell = Cell::new(16, 11).unwrap();
+        let mut step = |agent: &mut Agent<'_, '_>, i: usize| {
+            if i % 25 == 0 {
+                agent.begin_episode_without_context().unwrap();
+            }
+            cell = agent.step(black_box(&scene), cell).unwrap().apply(cell);
+        };
+        // Individually timed decisions for the percentiles, after a 10% warm-up.
+        let mut times = Vec::with_capacity(runs);
+        for i in 0..runs + runs / 10 {
+            let t = Instant::now();
+            step(&mut agent, i);
+            let dt = t.elapsed().as_secs_f64();
+            if i >= runs / 10 {
+                times.push(dt);
+            }
+        }
+        if let Some(p) = Percentiles::of(&mut times) {
+            table.push((id.clone(), arch, p));
+        }
+        let mut i = 0;
+        g.bench_function(id.as_str(), |b| {
+            b.iter(|| {
+                step(&mut agent, i);
+                i += 1;
+            })
+        });
+    }
+    g.finish();
+    println!(
+        "\ndecision latency, kernel path `{}`, one thread, batch 1 ({} timed decisions each)",
+        cawm_core::KERNEL_PATH,
+        runs
+    );
+    println!("case        MFLOP   p50 us   p99 us   max us   of f32 limit (p50)");
+    for (id, arch, p) in table {
+        println!(
+            "{id:10} {:6.2} {:8.1} {:8.1} {:8.1}   {:5.1}%",
+            2.0 * decision_macs(&arch) as f64 / 1e6,
+            p.p50 * 1e6,
+            p.p99 * 1e6,
+            p.max * 1e6,
+            100.0 * fraction_of_limit(&arch, p.p50)
+        );
+    }
+}
+
+criterion_group!(benches, decisions);
+criterion_main!(benches);
