@@ -2,11 +2,11 @@
 //! weight file and every kind of decision (`decide`, `decide_sampled`, `step`, `step_sampled`,
 //! episode starts) allocate nothing, for every preset the core runs and every precision.
 //!
-//! To cover another precision (q8), add its files to [`cases`]: the checks are shared.
+//! To cover another precision, add its files to [`cases`]: the checks are shared.
 
 mod common;
 
-use cawm_core::agent::{Agent, workspace_len};
+use cawm_core::agent::{Agent, workspace_len_for};
 use cawm_core::env::{Cell, OBS_LEN, Scene};
 use cawm_core::model::{ModelArch, Preset, Variant};
 use cawm_core::rng::Rng;
@@ -68,6 +68,7 @@ fn cases() -> Vec<(ModelArch, Precision, Vec<u8>)> {
         for precision in [Precision::F32, Precision::F16] {
             out.push((arch, precision, common::valid_file(&arch, precision, 1)));
         }
+        out.push((arch, Precision::Q8, common::q8::q8_file(&arch, 1)));
     }
     out
 }
@@ -81,7 +82,7 @@ fn loading_and_every_kind_of_decision_allocate_nothing() {
     let obs = [90u8; OBS_LEN];
     for (arch, precision, file) in cases() {
         let case = format!("{} {}", arch.preset, precision.name());
-        let mut ws = vec![0.0f32; workspace_len(&arch)];
+        let mut ws = vec![0.0f32; workspace_len_for(&arch, precision)];
         let (weights, n) = counted(|| Weights::from_bytes(&file).unwrap());
         assert_eq!(n, 0, "{case}: allocations while loading");
         let mut agent = Agent::new(weights, &mut ws).unwrap();

@@ -3,6 +3,8 @@
 
 #![allow(dead_code)]
 
+pub mod q8;
+
 use cawm_core::env::{OBS_LEN, Observation, SCENE_LEN, hwc_to_chw_f32};
 use cawm_core::model::{EncoderArch, ModelArch, START_TOKEN};
 use cawm_core::rng::Rng;
