@@ -63,6 +63,12 @@ fn main() -> ! {
             // A real controller would command the saccade here.
             Ok(action) => {
                 black_box(action.offset());
+                #[cfg(feature = "semihosting")]
+                cortex_m_semihosting::hprintln!(
+                    "action {} logits fnv1a {:08x}",
+                    action.index(),
+                    fnv1a(agent.logits())
+                );
             }
             Err(_) => halt(),
         }
@@ -70,8 +76,26 @@ fn main() -> ! {
     halt()
 }
 
-/// Sleep forever (the end of the demo, and what a bad weight file leads to).
+/// FNV-1a of the logits' bits: compared with the host's in `tests/embedded.rs`.
+#[cfg(feature = "semihosting")]
+fn fnv1a(logits: &[f32]) -> u32 {
+    let mut h = 0x811c_9dc5u32;
+    for v in logits {
+        for b in v.to_bits().to_le_bytes() {
+            h = (h ^ u32::from(b)).wrapping_mul(0x0100_0193);
+        }
+    }
+    h
+}
+
+/// Sleep forever (the end of the demo, and what a bad weight file leads to); with the
+/// `semihosting` feature, say so and leave the emulator.
 fn halt() -> ! {
+    #[cfg(feature = "semihosting")]
+    {
+        cortex_m_semihosting::hprintln!("halt");
+        cortex_m_semihosting::debug::exit(cortex_m_semihosting::debug::EXIT_SUCCESS);
+    }
     loop {
         core::hint::spin_loop();
     }
