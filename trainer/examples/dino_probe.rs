@@ -1,0 +1,85 @@
+//! Diagnostic: does the DINO context module learn to tell the 20 scenes apart, label-free, from
+//! groups of random grid crops (one scene per group, as a round's group)? Prints the DINO loss
+//! and the context quality (`context/*`: nearest-centroid probe accuracy of `c_task`, NMI of the
+//! teacher's prototypes, prototypes in use) every few steps.
+//!
+//! `cargo run --release -p cawm-trainer --example dino_probe -- [PRESET] [STEPS] [KEY=VALUE ...]`
+//! (config overrides as `--set` takes them, e.g. `context_lr=1e-3 dino_num_prototypes=32`).
+use burn::tensor::Device;
+use cawm_core::assets::TaskSet;
+use cawm_core::env::{Cell, NUM_CELLS, TaskId};
+use cawm_core::model::{ModelArch, Preset, Variant};
+use cawm_core::rng::Rng;
+use cawm_trainer::config::TrainConfig;
+use cawm_trainer::context::{ContextLearner, Glimpse};
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let preset = Preset::from_name(args.first().map_or("small", |s| s.as_str())).expect("preset");
+    let steps: usize = args.get(1).map_or(400, |s| s.parse().expect("steps"));
+    let mut table: toml::Table =
+        toml::from_str(&TrainConfig::new(preset, Variant::Cawm).to_toml()).unwrap();
+    for kv in args.iter().skip(2) {
+        let (k, v) = kv.split_once('=').expect("KEY=VALUE");
+        let parsed: toml::Table = toml::from_str(&format!("v = {v}")).expect("a TOML value");
+        table.insert(k.into(), parsed["v"].clone());
+    }
+    let cfg = TrainConfig::from_toml(&toml::to_string(&table).unwrap()).expect("config");
+    let set = TaskSet::load(std::path::Path::new("assets/tasks.toml")).unwrap();
+    let tasks = set.tasks();
+    let active: Vec<TaskId> = (0..tasks.len() as TaskId).collect();
+    let device = Device::default().autodiff();
+    device.seed(cfg.seed);
+    let arch = ModelArch::new(preset, Variant::Cawm);
+    let mut learner = ContextLearner::new(&arch, &cfg, tasks.len(), &device);
+    let plain = Device::default();
+    let mut rng = Rng::seed(7);
+    let report = |l: &ContextLearner, step: usize, loss: f64, secs: f64| {
+        let q = l.inference(&cfg).quality(
+            &tasks,
+            &active,
+            cfg.context_probe_starts,
+            cfg.eval_seed,
+            &plain,
+        );
+        println!(
+            "step {step:5}  loss {loss:.4}  probe_acc {:.3}  nmi {:.3}  prototypes {}  ({secs:.0} s)",
+            q.probe_acc.unwrap_or(f64::NAN),
+            q.nmi.unwrap_or(f64::NAN),
+            q.prototypes_used.unwrap_or(f64::NAN)
+        );
+    };
+    let every = (steps / 10).max(1);
+    let start = std::time::Instant::now();
+    report(&learner, 0, f64::NAN, 0.0);
+    let mut sum = 0.0;
+    for step in 1..=steps {
+        let groups: Vec<Vec<Glimpse>> = (0..cfg.dino_batch_groups)
+            .map(|_| {
+                let t = active[rng.below(active.len() as u32) as usize];
+                (0..cfg.envs_per_task)
+                    .map(|_| {
+                        (
+                            t,
+                            Cell::from_index(rng.below(NUM_CELLS as u32) as usize).unwrap(),
+                        )
+                    })
+                    .collect()
+            })
+            .collect();
+        let ContextLearner::Dino(d) = &mut learner else {
+            unreachable!()
+        };
+        d.total_steps = steps as u64;
+        sum += d.step(&groups, &tasks, &cfg, &device);
+        if step % every == 0 {
+            report(
+                &learner,
+                step,
+                sum / every as f64,
+                start.elapsed().as_secs_f64(),
+            );
+            sum = 0.0;
+        }
+    }
+}
