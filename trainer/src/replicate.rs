@@ -738,6 +738,9 @@ fn aggregate(runs: &[Columns], column: &str, label: &str) -> Option<Series> {
     })
 }
 
+/// A mean and its 95% CI half-width, either possibly missing.
+type MeanCi = (Option<f64>, Option<f64>);
+
 fn draw_figures(args: &ReplicateArgs, s: &Summary) -> Result<(), ReplicateError> {
     let mut by_variant: Vec<(String, Vec<Columns>)> = Vec::new();
     for v in &args.variants {
@@ -805,21 +808,20 @@ fn draw_figures(args: &ReplicateArgs, s: &Summary) -> Result<(), ReplicateError>
             },
         ],
     )?;
-    let bars =
-        |f: &dyn Fn(&VariantSummary) -> (Option<f64>, Option<f64>)| -> Vec<crate::plot::Bar> {
-            s.variants
-                .iter()
-                .filter(|v| v.runs > 0)
-                .map(|v| {
-                    let (m, c) = f(v);
-                    crate::plot::Bar {
-                        label: v.variant.clone(),
-                        value: m.unwrap_or(0.0),
-                        ci95: c,
-                    }
-                })
-                .collect()
-        };
+    let bars = |f: &dyn Fn(&VariantSummary) -> MeanCi| -> Vec<crate::plot::Bar> {
+        s.variants
+            .iter()
+            .filter(|v| v.runs > 0)
+            .map(|v| {
+                let (m, c) = f(v);
+                crate::plot::Bar {
+                    label: v.variant.clone(),
+                    value: m.unwrap_or(0.0),
+                    ci95: c,
+                }
+            })
+            .collect()
+    };
     crate::plot::bar_panels(
         &out.join("final.png"),
         &format!(

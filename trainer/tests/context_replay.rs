@@ -93,9 +93,8 @@ fn every_context_variant_replays_the_rollout_exactly() {
         );
         let logp = to_vec(logp);
         let mut checked = 0;
-        for i in 0..nb * t {
+        for (i, (&a, &e)) in logp.iter().zip(&b.old_logprobs).enumerate() {
             if b.ppo_mask[i] == 1.0 {
-                let (a, e) = (logp[i], b.old_logprobs[i]);
                 assert!((a - e).abs() < 1e-4, "{variant} step {i}: {a} vs {e}");
                 checked += 1;
             }
