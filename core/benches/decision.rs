@@ -27,12 +27,16 @@ fn main() {
     );
     for preset in [Preset::Tiny, Preset::Small] {
         let arch = ModelArch::new(preset, Variant::Byol);
-        for precision in [Precision::F32, Precision::F16] {
+        for precision in [Precision::F32, Precision::F16, Precision::Q8] {
             let only = std::env::var("ONLY").unwrap_or_default();
             if !only.is_empty() && only != format!("{}-{}", preset.name(), precision.name()) {
                 continue;
             }
-            let file = common::valid_file(&arch, precision, 1);
+            let file = match precision {
+                // The same weights, quantized by the export tool's quantizer.
+                Precision::Q8 => common::q8::q8_file(&arch, 1),
+                _ => common::valid_file(&arch, precision, 1),
+            };
             let weights = Weights::from_bytes(&file).unwrap();
             let mut ws = vec![0.0f32; workspace_len(&arch)];
             let mut agent = Agent::new(weights, &mut ws).unwrap();

@@ -60,6 +60,9 @@ fn counted<T>(f: impl FnOnce() -> T) -> (T, usize) {
     (out, ALLOCATIONS.load(Ordering::Relaxed) - before)
 }
 
+/// One kind of decision, on the agent and its gaze cell.
+type Decide<'a> = dyn FnMut(&mut Agent<'_, '_>, &mut Cell) + 'a;
+
 /// Every (architecture, precision, file) the checks run on.
 fn cases() -> Vec<(ModelArch, Precision, Vec<u8>)> {
     let mut out = Vec::new();
@@ -93,7 +96,7 @@ fn loading_and_every_kind_of_decision_allocate_nothing() {
         });
         assert_eq!(n, 0, "{case}: allocations in begin_episode");
         // Each kind of decision alone, 25 times (an episode's worth).
-        let kinds: [(&str, &mut dyn FnMut(&mut Agent<'_, '_>, &mut Cell)); 4] = [
+        let kinds: [(&str, &mut Decide<'_>); 4] = [
             ("decide", &mut |a, _| {
                 a.decide(&obs).unwrap();
             }),

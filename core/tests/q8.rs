@@ -6,9 +6,6 @@
 //! on the format. The golden vector does not use it: its integer tensors are written by hand.
 
 mod common;
-#[path = "../../export/src/quantize.rs"]
-#[allow(dead_code)]
-mod quantize;
 
 use cawm_core::agent::{Agent, workspace_len, workspace_len_for};
 use cawm_core::env::{Cell, OBS_LEN, Scene, foveate};
@@ -16,44 +13,12 @@ use cawm_core::model::{ModelArch, Preset, TensorName, Variant};
 use cawm_core::rng::Rng;
 use cawm_core::weights::q8::for_each_q8_tensor;
 use cawm_core::weights::{DType, Precision, Unsupported, Weights, WeightsError};
+use common::q8::{quantize, write_raw};
 use common::*;
 use quantize::QTensor;
 
 const TINY: ModelArch = ModelArch::new(Preset::Tiny, Variant::Byol);
 const SMALL: ModelArch = ModelArch::new(Preset::Small, Variant::Byol);
-
-/// A safetensors file of raw tensors (the fixture writer of `common` holds f32 values only).
-fn write_raw(tensors: &[QTensor], arch: &ModelArch) -> Vec<u8> {
-    let meta = metadata(arch, Precision::Q8);
-    let mut json = String::from("{\"__metadata__\":{");
-    let pairs: Vec<String> = meta
-        .iter()
-        .map(|(k, v)| format!("\"{k}\":\"{v}\""))
-        .collect();
-    json.push_str(&pairs.join(","));
-    json.push('}');
-    let mut data = Vec::new();
-    for t in tensors {
-        let shape: Vec<String> = t.shape.iter().map(|d| d.to_string()).collect();
-        json.push_str(&format!(
-            ",\"{}\":{{\"dtype\":\"{}\",\"shape\":[{}],\"data_offsets\":[{},{}]}}",
-            t.name,
-            t.dtype.name(),
-            shape.join(","),
-            data.len(),
-            data.len() + t.data.len()
-        ));
-        data.extend_from_slice(&t.data);
-    }
-    json.push('}');
-    while json.len() % 8 != 0 {
-        json.push(' ');
-    }
-    let mut file = (json.len() as u64).to_le_bytes().to_vec();
-    file.extend_from_slice(json.as_bytes());
-    file.extend_from_slice(&data);
-    file
-}
 
 /// Glimpses of seeded random walks over a test scene: `episodes` of 25 cells.
 fn walk_cells(seed: u64, episodes: usize) -> Vec<Vec<Cell>> {
@@ -182,7 +147,7 @@ fn q8_decisions_are_bit_exact_whatever_the_workspace_held() {
     let scene = Scene::new(&px).unwrap();
     // The exact q8 workspace, and a longer one full of garbage.
     let need = workspace_len_for(&TINY, Precision::Q8);
-    assert!(need < workspace_len(&TINY) / 2);
+    assert!(need < workspace_len(&TINY) * 2 / 3);
     let mut ws_a = vec![0.0; need];
     let mut ws_b = vec![f32::from_bits(0xdead_beef); workspace_len(&TINY) + 3];
     let mut a = Agent::new(Weights::from_bytes(&file).unwrap(), &mut ws_a).unwrap();

@@ -2,13 +2,14 @@
 //! [`crate::weights::q8`]), on typed views of the caller's `[f32]` workspace.
 //!
 //! Layout (offsets in 4-byte words, in this order): `u8` outputs of even-numbered
-//! convolutions, of odd-numbered ones, the `u8` im2col patches of one output row, the fc output
+//! convolutions, of odd-numbered ones, one block of convolution weights widened to `i16`, the `i16`
+//! scratch (the im2col patches of one output row, then the fc and LSTM inputs widened), the fc output
 //! (`i32`), the LSTM input `x = [z, e(a), c_task]` (`i8`), `h` (`i16`, Q15), `c` (`i32`, Q15), the
 //! gates (`i32`, Q12) and the 81 logits (`i32`, Q16). Every region starts on a word.
 
 use crate::model::{EncoderArch, ModelArch};
 use crate::nn::conv::Input;
-use crate::nn::q8::conv::{Input as Q8Input, conv2d_relu_q8};
+use crate::nn::q8::conv::{Input as Q8Input, MR, conv2d_relu_q8};
 use crate::nn::q8::linear::linear_q8;
 use crate::nn::q8::lstm::lstm_cell_q8;
 use crate::nn::q8::norm::layer_norm_q8;
@@ -19,6 +20,7 @@ use crate::weights::q8::FC_OUT_MAX;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct Q8Layout {
     pub(crate) odd: usize,
+    pub(crate) wide: usize,
     pub(crate) patches: usize,
     pub(crate) fc: usize,
     pub(crate) x: usize,
@@ -41,7 +43,7 @@ const fn words(bytes: usize) -> usize {
 impl Q8Layout {
     /// The layout for `arch` (conv encoders; the ResNet-18 encoder gets empty encoder regions).
     pub(crate) const fn new(arch: &ModelArch) -> Q8Layout {
-        let (mut even, mut odd, mut patches) = (0, 0, 0);
+        let (mut even, mut odd, mut patches, mut wide) = (0, 0, 0, 0);
         if let EncoderArch::Conv { convs, .. } = arch.encoder {
             let mut side = arch.obs_size;
             let mut i = 0;
@@ -55,14 +57,18 @@ impl Q8Layout {
                     odd = max(odd, out);
                 }
                 patches = max(patches, os * l.in_channels * l.kernel * l.kernel);
+                wide = max(wide, MR * l.in_channels * l.kernel * l.kernel);
                 side = os;
                 i += 1;
             }
+            patches = max(patches, convs.flat_dim(arch.obs_size));
         }
+        patches = max(patches, arch.lstm.input_dim);
         let hidden = arch.lstm.hidden;
         let odd_at = words(even);
-        let patches_at = odd_at + words(odd);
-        let fc = patches_at + words(patches);
+        let wide_at = odd_at + words(odd);
+        let patches_at = wide_at + words(2 * wide);
+        let fc = patches_at + words(2 * patches);
         let x = fc + arch.feature_dim();
         let h = x + words(arch.lstm.input_dim);
         let c = h + words(2 * hidden);
@@ -70,6 +76,7 @@ impl Q8Layout {
         let logits = gates + 4 * hidden;
         Q8Layout {
             odd: odd_at,
+            wide: wide_at,
             patches: patches_at,
             fc,
             x,
@@ -148,7 +155,8 @@ pub(crate) fn forward(
     };
     let words = as_words(&mut ws[..l.total]);
     let (even, rest) = words.split_at_mut(l.odd);
-    let (odd, rest) = rest.split_at_mut(l.patches - l.odd);
+    let (odd, rest) = rest.split_at_mut(l.wide - l.odd);
+    let (wide, rest) = rest.split_at_mut(l.patches - l.wide);
     let (patches, rest) = rest.split_at_mut(l.fc - l.patches);
     let (fc, rest) = rest.split_at_mut(l.x - l.fc);
     let (x, rest) = rest.split_at_mut(l.h - l.x);
@@ -157,7 +165,8 @@ pub(crate) fn forward(
     let (gates, logits) = rest.split_at_mut(l.logits - l.gates);
     let even: &mut [u8] = bytemuck::cast_slice_mut(even);
     let odd: &mut [u8] = bytemuck::cast_slice_mut(odd);
-    let patches: &mut [u8] = bytemuck::cast_slice_mut(patches);
+    let wide: &mut [i16] = bytemuck::cast_slice_mut(wide);
+    let patches: &mut [i16] = bytemuck::cast_slice_mut(patches);
     let x: &mut [i8] = bytemuck::cast_slice_mut(x);
     let h: &mut [i16] = bytemuck::cast_slice_mut(h);
     let x = &mut x[..arch.lstm.input_dim];
@@ -189,13 +198,22 @@ pub(crate) fn forward(
         let out_len = layer.out_channels * os * os;
         let (wb, bb) = (t.w.bytes(), t.b.bytes());
         if i == 0 {
-            conv2d_relu_q8(layer, &first, wb, bb, rq, patches, &mut even[..out_len]);
+            conv2d_relu_q8(
+                layer,
+                &first,
+                wb,
+                bb,
+                rq,
+                wide,
+                patches,
+                &mut even[..out_len],
+            );
         } else if i % 2 == 1 {
             let src = Q8Input::Chw { data: even, side };
-            conv2d_relu_q8(layer, &src, wb, bb, rq, patches, &mut odd[..out_len]);
+            conv2d_relu_q8(layer, &src, wb, bb, rq, wide, patches, &mut odd[..out_len]);
         } else {
             let src = Q8Input::Chw { data: odd, side };
-            conv2d_relu_q8(layer, &src, wb, bb, rq, patches, &mut even[..out_len]);
+            conv2d_relu_q8(layer, &src, wb, bb, rq, wide, patches, &mut even[..out_len]);
         }
         side = os;
     }
@@ -206,11 +224,15 @@ pub(crate) fn forward(
         &odd[..flat_len]
     };
     let fc = &mut fc[..feature_dim];
+    let flat16 = &mut patches[..flat_len];
+    for (d, &v) in flat16.iter_mut().zip(flat) {
+        *d = v as i16;
+    }
     linear_q8(
         w.fc_w.bytes(),
         w.fc_b.bytes(),
         w.q8.fc_rq.bytes(),
-        flat,
+        flat16,
         fc,
         (0, FC_OUT_MAX as i64),
     );
@@ -227,12 +249,16 @@ pub(crate) fn forward(
     for (d, &s) in rest[..e].iter_mut().zip(row) {
         *d = s as i8;
     }
+    let x16 = &mut patches[..x.len()];
+    for (d, &v) in x16.iter_mut().zip(x.iter()) {
+        *d = v as i16;
+    }
     lstm_cell_q8(
         w.w_ih.bytes(),
         w.w_hh.bytes(),
         w.lstm_b.bytes(),
         w.q8.lstm_rq.bytes(),
-        x,
+        x16,
         h,
         &mut c[..arch.lstm.hidden],
         &mut gates[..arch.lstm.gates()],

@@ -4,9 +4,9 @@
 //! writes exactly what it yields, the loader checks exactly that (extra keys are allowed and
 //! ignored, e.g. a training run's name).
 
+use super::WeightsError;
 use super::header::{DType, Header};
 use super::text::Text;
-use super::WeightsError;
 use crate::model::{EncoderArch, ModelArch, Preset, Variant};
 use core::fmt::{self, Write};
 

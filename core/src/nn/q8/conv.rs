@@ -1,10 +1,16 @@
 //! Convolution + bias + ReLU + requantization to `u8`, by rows of im2col patches (as the f32
-//! kernel): the patches of one output row are gathered as `u8` (`[out_side, in * k * k]`, each
-//! patch in the weight's `[in, kh, kw]` order), then every channel's `i8` row is dotted with four
-//! patches at a time. The first layer reads the raw pixels (scale 1/255) of the HWC image.
+//! kernel): the patches of one output row are gathered widened to `i16` (`[out_side, in * k *
+//! k]`, each patch in the weight's `[in, kh, kw]` order), and the row is computed in register
+//! tiles of `MR` channels x `NR` positions ([`dot_tile`]), each block's `i8` weights widened to
+//! `i16` first. The first layer reads the raw pixels (scale 1/255) of the HWC image.
 
-use super::dot::dotn;
+use super::dot::dot_tile;
 use super::{as_i8, i32_at, requant, requant_row};
+
+/// Output channels per tile.
+pub(crate) const MR: usize = 4;
+/// Positions per tile.
+const NR: usize = 2;
 use crate::model::ConvLayer;
 
 /// The input of a q8 convolution: one `side x side` image of `u8` values.
@@ -51,7 +57,7 @@ fn valid_range(start: isize, k: usize, lo: isize, hi: isize) -> (usize, usize) {
     (a, b)
 }
 
-fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patches: &mut [u8]) {
+fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patches: &mut [i16]) {
     let (k, s, p) = (layer.kernel, layer.stride as isize, layer.padding as isize);
     let kk = layer.in_channels * k * k;
     let iy0 = oy as isize * s - p;
@@ -73,7 +79,9 @@ fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patc
                         let row = &data[(c * side + iy) * side..(c * side + iy + 1) * side];
                         dst[..xa].fill(0);
                         let x = (ix0 + xa as isize) as usize;
-                        dst[xa..xb].copy_from_slice(&row[x..x + (xb - xa)]);
+                        for (d, &v) in dst[xa..xb].iter_mut().zip(&row[x..x + (xb - xa)]) {
+                            *d = v as i16;
+                        }
                         dst[xb..].fill(0);
                     }
                 }
@@ -106,7 +114,7 @@ fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patc
                             .iter_mut()
                             .zip(pixels[first..].iter().step_by(3))
                         {
-                            *d = *px;
+                            *d = *px as i16;
                         }
                         dst[xb..].fill(0);
                     }
@@ -117,45 +125,92 @@ fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patc
 }
 
 /// `out = clamp(requant(conv(input, w) + b), 0, 255)` (`[out_channels, out_side, out_side]`);
-/// `w` I8 `[o, in, k, k]`, `b` I32 `[o]`, `rq` I32 `[o, 2]` as file bytes; `patches` holds at
-/// least `out_side * in * k * k` bytes.
+/// `w` I8 `[o, in, k, k]`, `b` I32 `[o]`, `rq` I32 `[o, 2]` as file bytes; `wide` holds at least
+/// `MR * in * k * k` and `patches` `out_side * in * k * k` values (scratch).
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn conv2d_relu_q8(
     layer: &ConvLayer,
     input: &Input<'_>,
     w: &[u8],
     b: &[u8],
     rq: &[u8],
-    patches: &mut [u8],
+    wide: &mut [i16],
+    patches: &mut [i16],
     out: &mut [u8],
 ) {
     let os = layer.out_size(input.side());
     let kk = layer.in_channels * layer.kernel * layer.kernel;
+    let oc = layer.out_channels;
     let w = as_i8(w);
     let patches = &mut patches[..os * kk];
     for oy in 0..os {
         fill_patches(layer, input, oy, os, patches);
-        let patch = |ox: usize| &patches[ox * kk..(ox + 1) * kk];
-        for o in 0..layer.out_channels {
-            let wrow = &w[o * kk..(o + 1) * kk];
-            let bias = i32_at(b, o) as i64;
-            let (m, shift) = requant_row(rq, o);
-            let q = |acc: i32| requant(acc as i64 + bias, m, shift).clamp(0, 255) as u8;
-            let orow = &mut out[(o * os + oy) * os..(o * os + oy + 1) * os];
-            let mut ox = 0;
-            while ox + 4 <= os {
-                let r = dotn::<u8, 4>(
-                    wrow,
-                    [patch(ox), patch(ox + 1), patch(ox + 2), patch(ox + 3)],
-                );
-                for n in 0..4 {
-                    orow[ox + n] = q(r[n]);
-                }
-                ox += 4;
+        let rows = Rows {
+            b,
+            rq,
+            kk,
+            patches,
+            os,
+            oy,
+        };
+        let mut o = 0;
+        while o < oc {
+            let m = if o + MR <= oc { MR } else { 1 };
+            // This block's weights, widened (a few percent of the block's multiply-adds).
+            for (d, &v) in wide[..m * kk].iter_mut().zip(&w[o * kk..(o + m) * kk]) {
+                *d = v as i16;
             }
-            while ox < os {
-                orow[ox] = q(dotn::<u8, 1>(wrow, [patch(ox)])[0]);
-                ox += 1;
+            if m == MR {
+                rows.run::<MR>(&wide[..MR * kk], o, out);
+            } else {
+                rows.run::<1>(&wide[..kk], o, out);
             }
+            o += m;
+        }
+    }
+}
+
+/// One output row: the patches of its `os` positions.
+struct Rows<'a> {
+    b: &'a [u8],
+    rq: &'a [u8],
+    kk: usize,
+    patches: &'a [i16],
+    os: usize,
+    oy: usize,
+}
+
+impl Rows<'_> {
+    /// Channels `o0..o0 + M` (weights `wide`, `[M, kk]`) at every position of the row, `NR`
+    /// positions per tile.
+    #[inline(always)]
+    fn run<const M: usize>(&self, wide: &[i16], o0: usize, out: &mut [u8]) {
+        let (kk, os) = (self.kk, self.os);
+        let w: [&[i16]; M] = core::array::from_fn(|m| &wide[m * kk..(m + 1) * kk]);
+        let patch = |ox: usize| &self.patches[ox * kk..(ox + 1) * kk];
+        let mut store = |ox: usize, r: &[i32], m: usize| {
+            let o = o0 + m;
+            let (mul, shift) = requant_row(self.rq, o);
+            let bias = i32_at(self.b, o) as i64;
+            let at = (o * os + self.oy) * os + ox;
+            for (n, &acc) in r.iter().enumerate() {
+                out[at + n] = requant(acc as i64 + bias, mul, shift).clamp(0, 255) as u8;
+            }
+        };
+        let mut ox = 0;
+        while ox + NR <= os {
+            let t = dot_tile::<M, NR>(w, core::array::from_fn(|n| patch(ox + n)));
+            for (m, r) in t.iter().enumerate() {
+                store(ox, r, m);
+            }
+            ox += NR;
+        }
+        while ox < os {
+            let t = dot_tile::<M, 1>(w, [patch(ox)]);
+            for (m, r) in t.iter().enumerate() {
+                store(ox, r, m);
+            }
+            ox += 1;
         }
     }
 }
@@ -250,7 +305,8 @@ mod tests {
             "a test that exercises the range"
         );
         let os = layer.out_size(side);
-        let mut patches = vec![0xAAu8; os * 48];
+        let mut patches = vec![0x5A5Ai16; os * 48];
+        let mut wide = vec![0x5A5Ai16; 6 * 48];
         for input in [
             Input::Chw { data: &chw, side },
             Input::Hwc {
@@ -263,7 +319,16 @@ mod tests {
             },
         ] {
             let mut out = vec![0x55u8; expected.len()];
-            conv2d_relu_q8(&layer, &input, &wb, &bb, &rb, &mut patches, &mut out);
+            conv2d_relu_q8(
+                &layer,
+                &input,
+                &wb,
+                &bb,
+                &rb,
+                &mut wide,
+                &mut patches,
+                &mut out,
+            );
             assert_eq!(out, expected);
         }
     }

@@ -1,23 +1,35 @@
 //! Linear layers `y = requant(W x + b)` with `i8` weights `[out, in]`, clamped to a range.
 
-use super::dot::{Widen, dot};
+use super::dot::dot_rows;
 use super::{as_i8, i32_at, requant, requant_row};
 
 /// `y[r] = clamp(requant(W[r] . x + b[r]), lo, hi)`: `w` I8 `[y.len(), x.len()]`, `b` I32,
-/// `rq` I32 `[y.len(), 2]` (file bytes).
-pub(crate) fn linear_q8<X: Widen>(
+/// `rq` I32 `[y.len(), 2]` (file bytes); four rows per pass share each load of `x`.
+pub(crate) fn linear_q8(
     w: &[u8],
     b: &[u8],
     rq: &[u8],
-    x: &[X],
+    x: &[i16],
     y: &mut [i32],
     (lo, hi): (i64, i64),
 ) {
-    let w = as_i8(w);
-    for (r, (yr, wr)) in y.iter_mut().zip(w.chunks_exact(x.len().max(1))).enumerate() {
+    let (w, n) = (as_i8(w), x.len());
+    let row = |r: usize| &w[r * n..(r + 1) * n];
+    let out = |r: usize, acc: i32| {
         let (m, shift) = requant_row(rq, r);
-        let acc = dot(wr, x) as i64 + i32_at(b, r) as i64;
-        *yr = requant(acc, m, shift).clamp(lo, hi) as i32;
+        requant(acc as i64 + i32_at(b, r) as i64, m, shift).clamp(lo, hi) as i32
+    };
+    let mut r = 0;
+    while r + 4 <= y.len() {
+        let acc = dot_rows([row(r), row(r + 1), row(r + 2), row(r + 3)], x);
+        for (k, &a) in acc.iter().enumerate() {
+            y[r + k] = out(r + k, a);
+        }
+        r += 4;
+    }
+    while r < y.len() {
+        y[r] = out(r, dot_rows([row(r)], x)[0]);
+        r += 1;
     }
 }
 
@@ -38,8 +50,8 @@ mod tests {
         rq[8..12].copy_from_slice(&(3i32 << 29).to_le_bytes());
         rq[12..].copy_from_slice(&30i32.to_le_bytes());
         let mut y = [0i32; 2];
-        linear_q8(&w, &b, &rq, &[10u8, 20], &mut y, (0, 40));
+        linear_q8(&w, &b, &rq, &[10, 20], &mut y, (0, 40));
         assert_eq!(y, [15, 40]);
-        assert_eq!(dot_ref(as_i8(&w[..2]), &[10u8, 20]), -40);
+        assert_eq!(dot_ref(&[2, -3], &[10, 20]), -40);
     }
 }

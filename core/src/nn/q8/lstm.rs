@@ -1,6 +1,6 @@
 //! The integer LSTM cell (gates i, f, g, o; formats in [`crate::weights::q8`]).
 
-use super::dot::dot;
+use super::dot::dot_rows;
 use super::lut::{sigmoid_q15, tanh_q15};
 use super::{as_i8, i32_at, round_shift};
 use crate::weights::q8::CELL_MAX;
@@ -12,31 +12,44 @@ use crate::weights::q8::CELL_MAX;
 /// # Shapes
 ///
 /// `w_ih` I8 `[4H, x.len()]`, `w_hh` I8 `[4H, H]`, `b` I32 `[4H]`, `rq` I32 `[4H, 3]` (file
-/// bytes); `h` `[H]` Q15, `c` `[H]` Q15, `gates` `[4H]`.
+/// bytes); `x` the `i8` input widened to `i16`, `h` `[H]` Q15, `c` `[H]` Q15, `gates` `[4H]`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn lstm_cell_q8(
     w_ih: &[u8],
     w_hh: &[u8],
     b: &[u8],
     rq: &[u8],
-    x: &[i8],
+    x: &[i16],
     h: &mut [i16],
     c: &mut [i32],
     gates: &mut [i32],
 ) {
     let (w_ih, w_hh) = (as_i8(w_ih), as_i8(w_hh));
     let (ni, nh) = (x.len(), h.len());
-    for (r, g) in gates.iter_mut().enumerate() {
-        let ai = dot(&w_ih[r * ni..(r + 1) * ni], x) as i64;
-        let ah = dot(&w_hh[r * nh..(r + 1) * nh], h) as i64;
+    let gate = |r: usize, ai: i32, ah: i32| {
         let (mi, mh, shift) = (
             i32_at(rq, 3 * r) as i64,
             i32_at(rq, 3 * r + 1) as i64,
             i32_at(rq, 3 * r + 2) as u32,
         );
         // |acc| < 2^31 and M < 2^31: each product below 2^62, the sum below 2^63.
-        let v = round_shift(ai * mi + ah * mh, shift) + i32_at(b, r) as i64;
-        *g = v.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+        let v = round_shift(ai as i64 * mi + ah as i64 * mh, shift) + i32_at(b, r) as i64;
+        v.clamp(i32::MIN as i64, i32::MAX as i64) as i32
+    };
+    let ih = |r: usize| &w_ih[r * ni..(r + 1) * ni];
+    let hh = |r: usize| &w_hh[r * nh..(r + 1) * nh];
+    let mut r = 0;
+    while r + 4 <= gates.len() {
+        let ai = dot_rows([ih(r), ih(r + 1), ih(r + 2), ih(r + 3)], x);
+        let ah = dot_rows([hh(r), hh(r + 1), hh(r + 2), hh(r + 3)], h);
+        for k in 0..4 {
+            gates[r + k] = gate(r + k, ai[k], ah[k]);
+        }
+        r += 4;
+    }
+    while r < gates.len() {
+        gates[r] = gate(r, dot_rows([ih(r)], x)[0], dot_rows([hh(r)], h)[0]);
+        r += 1;
     }
     let hidden = nh;
     let (i, rest) = gates.split_at(hidden);
@@ -111,12 +124,13 @@ mod tests {
             let x: Vec<i8> = (0..ni)
                 .map(|_| (rng.below(255) as i32 - 127) as i8)
                 .collect();
+            let x16: Vec<i16> = x.iter().map(|&v| v as i16).collect();
             lstm_cell_q8(
                 &wb,
                 &hb,
                 &bytes(&bq),
                 &bytes(&rq),
-                &x,
+                &x16,
                 &mut h,
                 &mut c,
                 &mut gates,
