@@ -6,7 +6,9 @@
 //!     --out embedded/weights/tiny-f16.safetensors
 //! ```
 //!
-//! The same arguments always write the same bytes. Written to a temporary name, then renamed.
+//! The same arguments always write the same bytes (q8: the f32 weights of the same seed
+//! quantized by the export tool's quantizer, calibrated on glimpses of a test scene). Written
+//! to a temporary name, then renamed.
 
 #[path = "../core/tests/common/mod.rs"]
 #[allow(dead_code)]
@@ -17,7 +19,7 @@ use cawm_core::weights::{Precision, Weights};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-const USAGE: &str = "usage: random_weights --out FILE [--preset tiny|small] [--precision f32|f16] \
+const USAGE: &str = "usage: random_weights --out FILE [--preset tiny|small] [--precision f32|f16|q8] \
                      [--seed S]";
 
 fn main() -> ExitCode {
@@ -45,7 +47,8 @@ fn run(args: Vec<String>) -> Result<(), String> {
                 precision = match v.as_str() {
                     "f32" => Precision::F32,
                     "f16" => Precision::F16,
-                    _ => return Err(format!("--precision: '{v}' (f32 or f16)")),
+                    "q8" => Precision::Q8,
+                    _ => return Err(format!("--precision: '{v}' (f32, f16 or q8)")),
                 }
             }
             "--seed" => seed = v.parse().map_err(|_| format!("--seed: '{v}'"))?,
@@ -55,7 +58,10 @@ fn run(args: Vec<String>) -> Result<(), String> {
     }
     let out = out.ok_or("--out is required")?;
     let arch = ModelArch::new(preset, Variant::Byol);
-    let file = common::valid_file(&arch, precision, seed);
+    let file = match precision {
+        Precision::Q8 => common::q8::q8_file(&arch, seed),
+        _ => common::valid_file(&arch, precision, seed),
+    };
     Weights::from_bytes(&file).map_err(|e| format!("the fixture does not load: {e}"))?;
     let tmp = out.with_extension("tmp");
     std::fs::write(&tmp, &file).map_err(|e| format!("{}: {e}", tmp.display()))?;
