@@ -175,7 +175,19 @@ pub struct TrainConfig {
 }
 
 impl TrainConfig {
-    /// The defaults for a preset and variant: Appendix A's PPO numbers, sizes fit for the preset.
+    /// The defaults for a preset and variant: Appendix A's PPO numbers, sizes fit for the preset,
+    /// except where measurement on Multi-FoE said otherwise (README, "Why these defaults"):
+    ///
+    /// - `rounds_per_update` 1 and `envs_per_task` M/2 (16 episodes, two tasks per update, not
+    ///   64): learning is bound by the number of updates (each moves the policy by about the
+    ///   target KL), so 4000 episodes must give hundreds of updates, not 62;
+    /// - `learning_rate` 1e-3 and `target_kl` 0.05 (not 3e-4 / 0.015): at 3e-4 an update moved
+    ///   the policy by KL ~0.012 even after 5 epochs, and the entropy fell 0.5 nats in 2000
+    ///   episodes;
+    /// - `wm_coef` 0.1 and `intrinsic_coef` 0.01 (not 1 / 0.1): on a scene where the gaze cell is
+    ///   trivially readable, PPO alone reached 100% in 1150 episodes, with the world-model loss at
+    ///   weight 1 it learned at half the speed, and with the intrinsic reward at 0.1 it rose to
+    ///   47% and collapsed to 10% (the bonus, up to 0.75 per episode, outweighed the target).
     pub fn new(preset: Preset, variant: Variant) -> TrainConfig {
         let (num_envs, total_episodes, eval_starts) = match preset {
             Preset::Tiny => (8, 64, 1),
@@ -190,9 +202,9 @@ impl TrainConfig {
             tasks: Vec::new(),
             total_episodes,
             num_envs,
-            envs_per_task: num_envs,
-            rounds_per_update: 4,
-            learning_rate: 3e-4,
+            envs_per_task: num_envs / 2,
+            rounds_per_update: 1,
+            learning_rate: 1e-3,
             weight_decay: 1e-4,
             gamma: 0.99,
             gae_lambda: 0.95,
@@ -203,13 +215,13 @@ impl TrainConfig {
             clip_vloss: true,
             vf_coef: 0.5,
             ent_coef: 0.01,
-            target_kl: 0.015,
+            target_kl: 0.05,
             max_grad_norm: 0.5,
             norm_adv: true,
-            intrinsic_coef: 0.1,
+            intrinsic_coef: 0.01,
             target_ema: 0.99,
             reward_norm_ema: 0.99,
-            wm_coef: 1.0,
+            wm_coef: 0.1,
             diagnostic_shaping: 0.0,
             dino_student_temp: ctx::student_temp(),
             dino_teacher_temp: ctx::teacher_temp(),
