@@ -36,6 +36,51 @@ fn reduce(v: __m512) -> f32 {
     }
 }
 
+/// The sums of 16 vectors at once, each bit for bit as [`reduce`] computes it (the same tree:
+/// lane `i` + `i + 8`, then `+ 4`, `+ 2`, `+ 1`; IEEE addition commutes), by a transposing
+/// tree of 45 shuffles and adds instead of 16 x 8. The sum of `v[i]` lands in element
+/// `4 * (i % 4) + i / 4` of the result.
+#[inline(always)]
+fn reduce16(v: [__m512; 16]) -> [f32; 16] {
+    // SAFETY: register-only shuffles and adds of AVX-512F (enabled for this module), and one
+    // unaligned store into a local array of 16 floats.
+    unsafe {
+        // Lane i + lane i+8: [a.lo + a.hi | b.lo + b.hi].
+        let l1: [__m512; 8] = core::array::from_fn(|k| {
+            let (a, b) = (v[2 * k], v[2 * k + 1]);
+            _mm512_add_ps(
+                _mm512_shuffle_f32x4::<0x44>(a, b),
+                _mm512_shuffle_f32x4::<0xEE>(a, b),
+            )
+        });
+        // + 4: one 128-bit quarter per product.
+        let l2: [__m512; 4] = core::array::from_fn(|k| {
+            let (p, q) = (l1[2 * k], l1[2 * k + 1]);
+            _mm512_add_ps(
+                _mm512_shuffle_f32x4::<0x88>(p, q),
+                _mm512_shuffle_f32x4::<0xDD>(p, q),
+            )
+        });
+        // + 2, within each quarter.
+        let l3: [__m512; 2] = core::array::from_fn(|k| {
+            let (r, s) = (l2[2 * k], l2[2 * k + 1]);
+            _mm512_add_ps(
+                _mm512_shuffle_ps::<0x44>(r, s),
+                _mm512_shuffle_ps::<0xEE>(r, s),
+            )
+        });
+        // + 1.
+        let (t, u) = (l3[0], l3[1]);
+        let sums = _mm512_add_ps(
+            _mm512_shuffle_ps::<0x88>(t, u),
+            _mm512_shuffle_ps::<0xDD>(t, u),
+        );
+        let mut out = [0.0f32; 16];
+        _mm512_storeu_ps(out.as_mut_ptr(), sums);
+        out
+    }
+}
+
 /// `out[m][n] = w[m] . xs[n]` (see `nn::kernel::dot_tile`): whole blocks of 16 by FMA into one
 /// vector accumulator per product, the fixed lane reduction, then the tail in index order.
 #[inline(always)]
@@ -62,9 +107,19 @@ pub(crate) fn dot_tile<E: Elem, const MR: usize, const NR: usize>(
         }
     }
     let mut out = [[0.0f32; NR]; MR];
+    // Tiles of 16 products reduce together (the same bits as one by one).
+    let joint: Option<[f32; 16]> = if MR * NR == 16 {
+        Some(reduce16(core::array::from_fn(|i| acc[i / NR][i % NR])))
+    } else {
+        None
+    };
     for m in 0..MR {
         for n in 0..NR {
-            let mut s = reduce(acc[m][n]);
+            let i = m * NR + n;
+            let mut s = match joint {
+                Some(sums) => sums[4 * (i % 4) + i / 4],
+                None => reduce(acc[m][n]),
+            };
             for i in blocks * 16..len {
                 s += E::load(&w[m][i * E::SIZE..]) * xs[n][i];
             }
