@@ -26,11 +26,6 @@ pub enum ExportError {
         /// What was wrong.
         reason: String,
     },
-    /// The q8 quantizer is not in this build yet.
-    #[error(
-        "--precision q8: the int8 quantizer (export/src/quantize.rs) is not in this build yet; use f32 or f16"
-    )]
-    Q8NotYet,
     /// A request this tool cannot serve (a variant the core cannot run yet, a bad option).
     #[error("{0}")]
     Usage(String),

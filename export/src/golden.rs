@@ -7,7 +7,7 @@
 //! |--------|-------|-------|---------|
 //! | `obs` | `U8` | `[n, 84, 84, 3]` | the glimpses, HWC, in decision order |
 //! | `episode_start` | `U8` | `[n]` | 1 where an episode begins (`begin_episode` before it) |
-//! | `logits` | `F32` | `[n, 81]` | the actor's logits of each decision |
+//! | `logits` | `F32` | `[n, 81]` | the actor's logits of each decision (q8: `q / 2^16`, exact) |
 //! | `actions` | `I32` | `[n]` | the argmax action of each decision |
 //!
 //! and metadata `format` (`cawm-golden 1`), `weights` (the weight file's name), `precision`.
@@ -61,7 +61,9 @@ pub fn golden(
             let a = agent.decide(&glimpse).map_err(refuse)?;
             obs.extend_from_slice(&glimpse);
             starts.push((k == 0) as u8);
-            logits.extend_from_slice(agent.logits());
+            let mut l = [0.0f32; NUM_ACTIONS];
+            agent.logits_f32_into(&mut l);
+            logits.extend_from_slice(&l);
             actions.push(a.index() as i32);
             cell = a.apply(cell);
         }

@@ -16,7 +16,8 @@
 //! - [`record`] records the burn agent's evaluation trajectories (argmax actions, the trainer's
 //!   fixed seeded start cells); [`verify`] feeds the same observations through the core and
 //!   measures logit error, action agreement and the core's own closed-loop success.
-//! - [`calibration`] gives the observations of evaluation rollouts that q8 calibrates on.
+//! - [`calibration`] gives the observations of evaluation rollouts that [`quantize`] (q8)
+//!   calibrates on.
 //! - [`golden`] writes golden vectors (observations, expected logits and actions) for the
 //!   core's tests.
 //!
@@ -28,6 +29,7 @@ pub mod file;
 pub mod fold;
 pub mod golden;
 pub mod inspect;
+pub mod quantize;
 pub mod record;
 pub mod tensors;
 pub mod trained;

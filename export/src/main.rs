@@ -46,7 +46,7 @@ enum Command {
     Verify {
         #[command(flatten)]
         source: Source,
-        /// all, f32, f16 or q8 (all skips q8 while the quantizer is not in this build).
+        /// all, f32, f16 or q8.
         #[arg(long, default_value = "all")]
         precision: String,
         /// One JSON object per precision instead of a table.
@@ -146,14 +146,7 @@ fn run(cli: Cli) -> Result<ExitCode, ExportError> {
         } => {
             let trained = Trained::load(source.path())?;
             let precisions = if p == "all" {
-                if cawm_export::weights::q8_available() {
-                    Precision::ALL.to_vec()
-                } else {
-                    eprintln!(
-                        "cawm-export verify: SKIPPING q8: the int8 quantizer is not in this build yet"
-                    );
-                    vec![Precision::F32, Precision::F16]
-                }
+                Precision::ALL.to_vec()
             } else {
                 vec![precision(&p)?]
             };

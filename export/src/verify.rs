@@ -10,7 +10,8 @@
 //!    logits' scale,
 //!    `max_i |core_i - burn_i| / max(1, max_i |burn_i|)`, and whether the argmax agrees.
 //! 3. The core then runs the same episodes closed loop on its own actions ([`Agent::step`]):
-//!    success rate and mean steps-to-target (failures count 25), beside burn's.
+//!    success rate and mean steps-to-target (failures count 25), beside burn's, and the wall
+//!    time of each decision (p50, p99, max; one thread, on whatever else the machine runs).
 //!
 //! Bars (issue 5): `f32` error at most 1e-4 and the same actions (a disagreement where burn's
 //! two logits are within 1e-4 of the scale of each other is a tie, reported as such, and not a
@@ -18,10 +19,11 @@
 //! within 2 points of the core's `f32`.
 
 use std::path::Path;
+use std::time::Instant;
 
 use cawm_core::agent::{Agent, AgentError, workspace_len};
 use cawm_core::env::reference::Score;
-use cawm_core::env::{Action, Episode, OBS_LEN, Task, TaskId, foveate};
+use cawm_core::env::{Action, Episode, NUM_ACTIONS, OBS_LEN, Task, TaskId, foveate};
 use cawm_core::weights::{Precision, Weights};
 use cawm_trainer::evaluate::eval_starts;
 use serde::Serialize;
@@ -90,6 +92,13 @@ pub struct PrecisionReport {
     pub burn_success_rate: f64,
     /// burn's mean steps-to-target.
     pub burn_mean_steps: f64,
+    /// Median wall time of one core decision in the closed loop (`Agent::step`: glimpse,
+    /// encoder, LSTM, actor), microseconds, one thread.
+    pub core_decision_us_p50: f64,
+    /// 99th percentile of the same.
+    pub core_decision_us_p99: f64,
+    /// Largest of the same.
+    pub core_decision_us_max: f64,
     /// Per task.
     pub per_task: Vec<TaskFigures>,
     /// The bar this precision is held to.
@@ -127,8 +136,9 @@ pub fn verify(
         };
         let weights = Weights::from_bytes(&bytes).map_err(|e| core_err(e.to_string()))?;
         let parity = compare(weights, tasks, &rec).map_err(|e| core_err(e.to_string()))?;
-        let closed = closed_loop(weights, tasks, &ids, starts_per_task, seed)
+        let (closed, mut micros) = closed_loop(weights, tasks, &ids, starts_per_task, seed)
             .map_err(|e| core_err(e.to_string()))?;
+        micros.sort_by(f64::total_cmp);
         let core_success = total(&closed).success_rate();
         if precision == Precision::F32 {
             f32_success = Some(core_success);
@@ -139,7 +149,8 @@ pub fn verify(
                 let w = Weights::from_bytes(&w).map_err(|e| core_err(e.to_string()))?;
                 let s = total(
                     &closed_loop(w, tasks, &ids, starts_per_task, seed)
-                        .map_err(|e| core_err(e.to_string()))?,
+                        .map_err(|e| core_err(e.to_string()))?
+                        .0,
                 )
                 .success_rate();
                 f32_success = Some(s);
@@ -194,6 +205,9 @@ pub fn verify(
             core_mean_steps: all.mean_steps(),
             burn_success_rate: rec.report.success_rate,
             burn_mean_steps: rec.report.mean_steps,
+            core_decision_us_p50: percentile(&micros, 0.5),
+            core_decision_us_p99: percentile(&micros, 0.99),
+            core_decision_us_max: micros.last().copied().unwrap_or(0.0),
             per_task: rec
                 .report
                 .per_task
@@ -263,7 +277,9 @@ fn compare(
             // networks on the same history.
             agent.set_previous_action(Action::new(e.actions[t]).unwrap_or(Action::STAY));
             let burn = e.step_logits(t);
-            let err = rel_err(agent.logits(), burn);
+            let mut logits = [0.0f32; NUM_ACTIONS];
+            agent.logits_f32_into(&mut logits);
+            let err = rel_err(&logits, burn);
             p.max_rel_err = p.max_rel_err.max(err);
             p.sum_rel_err += err;
             let burn_action = e.actions[t] as usize;
@@ -283,18 +299,28 @@ fn compare(
     }
 }
 
-/// The core's own closed-loop evaluation: one [`Score`] per task of `ids`.
+/// The `q` quantile of sorted `v` (nearest rank; 0 when empty).
+fn percentile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// The core's own closed-loop evaluation: one [`Score`] per task of `ids`, and the wall time
+/// of every decision in microseconds.
 fn closed_loop(
     weights: Weights<'_>,
     tasks: &[Task<'_>],
     ids: &[TaskId],
     starts_per_task: usize,
     seed: u64,
-) -> Result<Vec<Score>, AgentError> {
+) -> Result<(Vec<Score>, Vec<f64>), AgentError> {
     let mut ws = vec![0.0f32; workspace_len(weights.arch())];
     let mut agent = Agent::new(weights, &mut ws)?;
     let mut obs = [0u8; OBS_LEN];
     let mut scores = Vec::with_capacity(ids.len());
+    let mut micros = Vec::new();
     for &id in ids {
         let task = &tasks[id as usize];
         let mut score = Score::default();
@@ -303,7 +329,9 @@ fn closed_loop(
             foveate(&task.scene, start, &mut obs);
             agent.begin_episode(&obs)?;
             while !episode.is_done() {
+                let t0 = Instant::now();
                 let a = agent.step(&task.scene, episode.cell())?;
+                micros.push(t0.elapsed().as_secs_f64() * 1e6);
                 // The episode is running, so the step cannot fail.
                 let _ = episode.step(a);
             }
@@ -311,7 +339,7 @@ fn closed_loop(
         }
         scores.push(score);
     }
-    Ok(scores)
+    Ok((scores, micros))
 }
 
 fn total(scores: &[Score]) -> Score {
@@ -340,7 +368,7 @@ pub fn format_table(reports: &[PrecisionReport]) -> String {
         first.steps
     ));
     s.push_str(&format!(
-        "{:<9} {:>11} {:>11} {:>10} {:>9} {:>8} {:>9} {:>8}  bar\n",
+        "{:<9} {:>11} {:>11} {:>10} {:>9} {:>8} {:>9} {:>8} {:>15}  bar\n",
         "precision",
         "max rel err",
         "mean rel",
@@ -348,11 +376,12 @@ pub fn format_table(reports: &[PrecisionReport]) -> String {
         "core succ",
         "core stp",
         "burn succ",
-        "burn stp"
+        "burn stp",
+        "core us p50/p99"
     ));
     for r in reports {
         s.push_str(&format!(
-            "{:<9} {:>11.2e} {:>11.2e} {:>9.2}% {:>9.3} {:>8.2} {:>9.3} {:>8.2}  {} ({})\n",
+            "{:<9} {:>11.2e} {:>11.2e} {:>9.2}% {:>9.3} {:>8.2} {:>9.3} {:>8.2} {:>15}  {} ({})\n",
             r.precision,
             r.max_rel_logit_err,
             r.mean_rel_logit_err,
@@ -361,6 +390,10 @@ pub fn format_table(reports: &[PrecisionReport]) -> String {
             r.core_mean_steps,
             r.burn_success_rate,
             r.burn_mean_steps,
+            format!(
+                "{:.0}/{:.0}",
+                r.core_decision_us_p50, r.core_decision_us_p99
+            ),
             if r.pass { "PASS" } else { "FAIL" },
             r.bar
         ));

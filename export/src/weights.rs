@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use cawm_core::weights::{Precision, Unsupported, Weights, WeightsError, for_each_metadata};
+use cawm_core::weights::{Precision, Weights, for_each_metadata};
 
 use crate::file::{StoredTensor, encode as encode_file};
 use crate::tensors::agent_tensors;
@@ -45,9 +45,6 @@ pub fn encode(
         Precision::F32 => tensors.iter().map(StoredTensor::f32).collect(),
         Precision::F16 => tensors.iter().map(StoredTensor::f16).collect(),
         Precision::Q8 => {
-            if !q8_available() {
-                return Err(ExportError::Q8NotYet);
-            }
             let set = trained.task_set(manifest)?;
             let calibration = crate::calibration::calibration_observations(
                 trained,
@@ -67,8 +64,6 @@ pub fn encode(
     let bytes = encode_file(&stored, &metadata(&trained.arch, precision, &extra));
     match Weights::from_bytes_for(&bytes, &trained.arch) {
         Ok(_) => Ok(bytes),
-        // The core reads q8 once its integer kernels land; the file is still checked by them.
-        Err(WeightsError::Unsupported(Unsupported::Q8Precision)) => Ok(bytes),
         Err(e) => Err(ExportError::Usage(format!(
             "{}: the core refuses the {precision} file this export would write: {e}",
             trained.source.display()
@@ -76,18 +71,30 @@ pub fn encode(
     }
 }
 
-/// THE q8 CALL SITE. The int8 quantizer lives in `export/src/quantize.rs` (written beside the
-/// core's q8 kernels): when it lands, declare `pub mod quantize;` in `lib.rs` and return
-/// `quantize::quantize(&trained.arch, tensors, calibration)` here. `calibration` holds
-/// `calibration.len() / OBS_LEN` HWC u8 observations of evaluation rollouts
-/// ([`crate::calibration::calibration_observations`]).
+/// q8: [`crate::quantize::quantize`] on the f32 tensors and `calibration`
+/// (`calibration.len() / OBS_LEN` HWC u8 observations of evaluation rollouts,
+/// [`crate::calibration::calibration_observations`]).
 fn quantize_q8(
     trained: &Trained,
     tensors: &[NamedTensor],
     calibration: &[u8],
 ) -> Result<Vec<StoredTensor>, ExportError> {
-    let _ = (trained, tensors, calibration);
-    Err(ExportError::Q8NotYet)
+    let q = crate::quantize::quantize(
+        &trained.arch,
+        tensors
+            .iter()
+            .map(|t| (t.name.as_str(), t.shape.as_slice(), t.values.as_slice())),
+        calibration,
+    )
+    .map_err(|e| ExportError::file(&trained.source, format!("q8: {e}")))?;
+    Ok(q.into_iter()
+        .map(|t| StoredTensor {
+            name: t.name,
+            dtype: t.dtype,
+            shape: t.shape,
+            data: t.data,
+        })
+        .collect())
 }
 
 /// Write `bytes` to `path` atomically (a temporary file beside it, then a rename).
@@ -102,9 +109,4 @@ pub fn write(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
     }
     cawm_trainer::run::write_atomic(path, bytes)
         .map_err(|e| ExportError::Train(cawm_trainer::train::TrainError::Run(e)))
-}
-
-/// Whether this build has the q8 quantizer (see [`quantize_q8`]'s call site).
-pub fn q8_available() -> bool {
-    false
 }

@@ -75,6 +75,44 @@ fn an_exported_run_loads_in_the_core_and_the_reference_reader_and_is_determinist
             "{stdout}"
         );
     }
+    // q8: integer tensors, accepted by the core, deterministic as well.
+    let q8 = dir.path().join("agent-q8.safetensors");
+    for _ in 0..2 {
+        let out = cawm_export(&[
+            "export",
+            "--run",
+            arg(&run),
+            "--precision",
+            "q8",
+            "--out",
+            arg(&q8),
+        ]);
+        assert!(out.status.success(), "{:?}", text(&out));
+    }
+    let bytes = fs::read(&q8).unwrap();
+    assert_eq!(
+        Weights::from_bytes(&bytes).unwrap().precision(),
+        Precision::Q8
+    );
+    let out = cawm_export(&["inspect", arg(&q8)]);
+    let (stdout, _) = text(&out);
+    assert!(out.status.success() && stdout.contains(" I8 "), "{stdout}");
+    let again = dir.path().join("again-q8.safetensors");
+    let out = cawm_export(&[
+        "export",
+        "--run",
+        arg(&run),
+        "--precision",
+        "q8",
+        "--out",
+        arg(&again),
+    ]);
+    assert!(out.status.success(), "{:?}", text(&out));
+    assert_eq!(
+        fs::read(&again).unwrap(),
+        bytes,
+        "q8 export is deterministic"
+    );
     // One checkpoint file, named directly, exports as well.
     let ckpt = fs::read_dir(run.join("checkpoints"))
         .unwrap()

@@ -55,6 +55,24 @@ fn verify_meets_the_f32_and_f16_bars_on_all_tasks_and_prints_json() {
         "{stdout}"
     );
     assert!(stdout.contains("task 19"), "{stdout}");
+    // q8 is measured the same way (its bar is not asserted on a 16-episode network).
+    let out = cawm_export(&[
+        "verify",
+        "--run",
+        arg(&run),
+        "--precision",
+        "q8",
+        "--json",
+        "--starts-per-task",
+        "1",
+    ]);
+    let (stdout, stderr) = text(&out);
+    let r: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| {
+        panic!("{e}: {stdout}{stderr}");
+    });
+    assert_eq!(r["precision"], "q8");
+    assert!(r["action_agreement"].as_f64().unwrap() > 0.8, "{r}");
+    assert!(r["max_rel_logit_err"].as_f64().unwrap() > 0.0, "{r}");
 }
 
 #[test]
