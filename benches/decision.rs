@@ -18,7 +18,6 @@
 //! (burn) built under the bench profile (thin LTO, one codegen unit).
 
 #[path = "../core/tests/common/mod.rs"]
-#[allow(dead_code)]
 mod common;
 
 use cawm::latency::{Percentiles, decision_macs, fraction_of_limit};
@@ -70,7 +69,7 @@ fn decisions(c: &mut Criterion) {
         let mut agent = Agent::new(weights, &mut ws).unwrap();
         let mut cell = Cell::new(16, 11).unwrap();
         let mut step = |agent: &mut Agent<'_, '_>, i: usize| {
-            if i % 25 == 0 {
+            if i.is_multiple_of(25) {
                 agent.begin_episode_without_context().unwrap();
             }
             cell = agent.step(black_box(&scene), cell).unwrap().apply(cell);

@@ -18,7 +18,6 @@
 //! (unreadable or invalid weights, manifest) or 2 (bad command line).
 
 #[path = "../core/tests/common/mod.rs"]
-#[allow(dead_code)]
 mod common;
 
 use cawm::latency::Percentiles;

@@ -11,7 +11,6 @@
 //! to a temporary name, then renamed.
 
 #[path = "../core/tests/common/mod.rs"]
-#[allow(dead_code)]
 mod common;
 
 use cawm_core::model::{ModelArch, Preset, Variant};

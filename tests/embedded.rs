@@ -47,13 +47,20 @@ fn embedded_weights_decide_as_on_the_cortex_m4() {
     let mut agent = Agent::new(weights, &mut ws).unwrap();
     agent.begin_episode_without_context().unwrap();
     let obs = glimpse();
-    let actions: Vec<usize> = (0..5)
-        .map(|_| agent.decide(&obs).unwrap().index())
-        .collect();
-    assert_eq!(
-        actions,
-        CORTEX_M4_ACTIONS,
-        "kernel path {}",
-        cawm_core::KERNEL_PATH
-    );
+    let mut actions = Vec::new();
+    let mut hashes = Vec::new();
+    for _ in 0..5 {
+        actions.push(agent.decide(&obs).unwrap().index());
+        hashes.push(fnv1a(agent.logits()));
+    }
+    let path = cawm_core::KERNEL_PATH;
+    assert_eq!(actions, CORTEX_M4_ACTIONS, "kernel path {path}");
+    if path == "portable" {
+        assert_eq!(
+            hashes, CORTEX_M4_LOGITS_FNV,
+            "logit bits differ from the Cortex-M4F's"
+        );
+    } else {
+        eprintln!("kernel path {path}: logit bits not compared (they differ in the last bits)");
+    }
 }

@@ -3,7 +3,7 @@
 //!
 //! | path | chosen when (compile time) | lanes | tile (conv) | reduction |
 //! |------|----------------------------|------:|-------------|-----------|
-//! | `avx512` | `target_feature = "avx512f"` (x86_64) | 16 | 4 x 4 | FMA, then a fixed tree |
+//! | `avx512` | `target_feature = "avx512f"` (x86_64) | 16 | 4 x 4 | FMA, then a fixed tree (16 at once) |
 //! | `avx2` | `avx2`, `fma` and `f16c`, no `avx512f` (x86_64) | 8 | 4 x 2 | FMA, then a fixed tree |
 //! | `portable` | anything else (Cortex-M, plain x86_64 builds) | 8 / 16 | 4 x 4 | mul + add, pairwise |
 //!
