@@ -914,6 +914,46 @@ fn draw_curve(
         (refs.random_success_rate, refs.random_mean_steps),
         refs.optimal_mean_steps,
     )?;
+    // Beside it, for the context variants: the context quality (`context.png`).
+    let column = |name: &str| -> Option<Vec<(f64, f64)>> {
+        rows.iter()
+            .map(|r| {
+                let v = r.iter().find(|(k, _)| k == name)?.1;
+                Some((r[0].1, v))
+            })
+            .collect()
+    };
+    if let Some(acc) = column("context/probe_acc") {
+        let series = |label: &str, points| crate::plot::Series {
+            label: label.into(),
+            points,
+            band: None,
+        };
+        let mut quality = vec![series("probe accuracy of c_task", acc)];
+        if let Some(nmi) = column("context/nmi") {
+            quality.push(series("NMI(prototype, task)", nmi));
+        }
+        let mut panels = vec![crate::plot::Panel {
+            title: "context quality (held-out o_0)".into(),
+            y_label: "accuracy / NMI".into(),
+            y_range: (0.0, 1.05),
+            series: quality,
+            references: vec![crate::plot::Reference {
+                label: "chance".into(),
+                value: 1.0 / refs.per_task.len().max(1) as f64,
+            }],
+        }];
+        if let Some(used) = column("context/prototypes_used") {
+            panels.push(crate::plot::Panel {
+                title: "prototypes in use".into(),
+                y_label: "prototypes".into(),
+                y_range: (0.0, cfg.dino_num_prototypes as f64 * 1.05),
+                series: vec![series("teacher argmax", used)],
+                references: Vec::new(),
+            });
+        }
+        crate::plot::draw_panels(&run.root().join("context.png"), &title, &panels)?;
+    }
     Ok(())
 }
 
@@ -1331,6 +1371,7 @@ mod tests {
         ] {
             assert!(header.contains(col), "{col}: {header}");
         }
+        assert!(whole.out.join("context.png").is_file());
         let mut part = short("cawm-part", Variant::Cawm);
         part.config.dino_pretrain_steps = 2;
         part.stop_after_episodes = Some(8);
