@@ -131,8 +131,9 @@ pub enum InferenceContext {
     None,
     /// The encoder that gives `c_task` (teacher or student) and the teacher (prototypes).
     Dino {
-        /// The network whose pooled feature is `c_task`.
-        context: DinoNet,
+        /// The network whose pooled feature is `c_task` when it is the student; `None`: the
+        /// teacher's.
+        student: Option<DinoNet>,
         /// The teacher, for prototype assignments.
         teacher: DinoNet,
     },
@@ -238,11 +239,7 @@ impl ContextLearner {
         match self {
             ContextLearner::None => InferenceContext::None,
             ContextLearner::Dino(d) => InferenceContext::Dino {
-                context: if cfg.context_from_teacher {
-                    d.teacher.valid()
-                } else {
-                    d.student.valid()
-                },
+                student: (!cfg.context_from_teacher).then(|| d.student.valid()),
                 teacher: d.teacher.valid(),
             },
             ContextLearner::Oracle { embed, .. } => InferenceContext::Oracle(embed.valid()),
@@ -639,7 +636,8 @@ impl InferenceContext {
         let n = obs0.len() / OBS_LEN;
         match self {
             InferenceContext::None => None,
-            InferenceContext::Dino { context, .. } => {
+            InferenceContext::Dino { student, teacher } => {
+                let context = student.as_ref().unwrap_or(teacher);
                 let mut out = Vec::with_capacity(n * 256);
                 for piece in obs0.chunks(128 * OBS_LEN) {
                     let pooled = context.encoder.forward(hwc_obs(piece, device));
@@ -690,10 +688,26 @@ impl InferenceContext {
             foveate(&tasks[t as usize].scene, cell, o);
         }
         let labels: Vec<TaskId> = all.iter().map(|g| g.0).collect();
-        let mut rng = Rng::stream(seed ^ 0x6015e, 0);
-        let c = self
-            .contexts(&hwc, &labels, &mut rng, device)
-            .unwrap_or_default();
+        // The teacher's prototype logits (cawm), and with the same forward its c_task.
+        let mut logits = Vec::new();
+        let mut teacher_c = Vec::new();
+        let mut k = 0;
+        if let InferenceContext::Dino { teacher, .. } = self {
+            for piece in hwc.chunks(128 * OBS_LEN) {
+                let (pooled, l) = teacher.forward(hwc_obs(piece, device));
+                k = l.dims()[1];
+                logits.extend(to_vec(l));
+                teacher_c.extend(to_vec(context_of(pooled)));
+            }
+        }
+        let c = match self {
+            InferenceContext::Dino { student: None, .. } => teacher_c,
+            _ => {
+                let mut rng = Rng::stream(seed ^ 0x6015e, 0);
+                self.contexts(&hwc, &labels, &mut rng, device)
+                    .unwrap_or_default()
+            }
+        };
         let dim = c.len() / all.len().max(1);
         let nf = fit.len();
         let acc = nearest_centroid_accuracy(
@@ -707,14 +721,7 @@ impl InferenceContext {
             probe_acc: Some(acc),
             ..ContextMetrics::default()
         };
-        if let InferenceContext::Dino { teacher, .. } = self {
-            let mut logits = Vec::new();
-            let mut k = 0;
-            for piece in hwc.chunks(128 * OBS_LEN) {
-                let (_, l) = teacher.forward(hwc_obs(piece, device));
-                k = l.dims()[1];
-                logits.extend(to_vec(l));
-            }
+        if k > 0 {
             let assign = argmax_rows(&logits, k);
             let truth: Vec<usize> = labels.iter().map(|&t| t as usize).collect();
             m.nmi = Some(nmi(&assign, &truth));
