@@ -315,6 +315,15 @@ impl TrainConfig {
                 "only the cawm variant has a context encoder",
             ));
         }
+        if !self.context_weights.is_empty()
+            && !std::path::Path::new(&self.context_weights).is_file()
+        {
+            return Err(bad(
+                "context_weights",
+                &self.context_weights,
+                "no such file",
+            ));
+        }
         if !self.minibatch_steps.is_multiple_of(self.seq_len) {
             return Err(bad(
                 "minibatch_steps",
@@ -515,5 +524,18 @@ mod tests {
         let mut c = TrainConfig::new(Preset::Tiny, Variant::Cawm);
         c.envs_per_task = 1;
         assert_eq!(c.validate(20).unwrap_err().field, "envs_per_task");
+        check(&|c| c.dino_teacher_temp = 0.0, "dino_teacher_temp");
+        check(&|c| c.dino_center_momentum = 1.5, "dino_center_momentum");
+        check(
+            &|c| c.context_weights = "w.safetensors".into(),
+            "context_weights",
+        );
+        let mut c = TrainConfig::new(Preset::Tiny, Variant::Cawm);
+        c.context_weights = "/no/such/file.safetensors".into();
+        let e = c.validate(20).unwrap_err();
+        assert_eq!(
+            (e.field, e.reason.as_str()),
+            ("context_weights", "no such file")
+        );
     }
 }
