@@ -845,6 +845,56 @@ mod tests {
     }
 
     #[test]
+    fn the_buffer_keeps_each_group_of_a_round_apart() {
+        // Two rounds of 4 slots, envs_per_task 2: groups are slots (0, 1), (2, 3) of each round,
+        // whatever their tasks (round 2's second group drew task 0 again: still its own group).
+        let px = scenes();
+        let tasks = tasks(&px);
+        let (mut cfg, d) = tiny_dino();
+        cfg.envs_per_task = 2;
+        cfg.dino_steps_per_update = 0;
+        let record = |task: TaskId, col: i32| EpisodeRecord {
+            task,
+            obs: Vec::new(),
+            actions: Vec::new(),
+            logprobs: Vec::new(),
+            values: Vec::new(),
+            rewards: Vec::new(),
+            terminated: false,
+            truncated: true,
+            h: Vec::new(),
+            c: Vec::new(),
+            cells: vec![Cell::new(col, 0).unwrap()],
+            context: Vec::new(),
+        };
+        let records: Vec<EpisodeRecord> = [
+            (0, 1),
+            (0, 2),
+            (1, 3),
+            (1, 4),
+            (1, 5),
+            (1, 6),
+            (0, 7),
+            (0, 8),
+        ]
+        .iter()
+        .map(|&(t, c)| record(t, c))
+        .collect();
+        let mut learner = ContextLearner::Dino(Box::new(d));
+        let device = Device::default().autodiff();
+        learner.after_update(&records, &tasks, &cfg, &device);
+        let ContextLearner::Dino(d) = learner else {
+            unreachable!()
+        };
+        let cols: Vec<Vec<i32>> = d
+            .buffer
+            .iter()
+            .map(|g| g.iter().map(|x| x.1.col() as i32).collect())
+            .collect();
+        assert_eq!(cols, [vec![1, 2], vec![3, 4], vec![5, 6], vec![7, 8]]);
+    }
+
+    #[test]
     fn every_source_gives_contexts_of_the_right_size_and_the_probe_reads_them() {
         let px = scenes();
         let tasks = tasks(&px);
