@@ -13,8 +13,10 @@
 //! ```
 //!
 //! Resumable: a run folder with a `final_eval.json` is finished and skipped; one with a
-//! `config.toml` but no final evaluation was interrupted and goes on with `--resume` (its config
-//! must be the one asked for); any other is started. A run that fails is listed in the summary
+//! `config.toml` but no final evaluation was interrupted and goes on with `--resume`; any other
+//! is started. A folder whose saved config differs in any field from the one `train` resolves
+//! for that cell (defaults changed since, other `--set`s) is refused and reported, so that a
+//! summary never mixes configs. A run that fails is listed in the summary
 //! with its exit status and the end of its log, never dropped. Each child gets
 //! `RAYON_NUM_THREADS = max(1, cores / jobs)`, so that the jobs together use the cores once.
 
@@ -122,58 +124,78 @@ pub enum Plan {
     Refuse(String),
 }
 
-/// Decide what to do with `spec`'s folder: finished, interrupted (its config must match
-/// `expected` in preset, variant, seed, episodes and tasks), or new.
-pub fn plan(spec: &RunSpec, out: &Path, expected: &ExpectedConfig) -> Plan {
+/// Decide what to do with `spec`'s folder: finished (skip), interrupted (resume), or new. The
+/// folder's saved config must be `expected` (the config `train` resolves for this cell of the
+/// grid, every field): a run of another config is refused, naming the fields that differ, so
+/// that a summary never mixes configs.
+pub fn plan(spec: &RunSpec, out: &Path, expected: &TrainConfig) -> Plan {
     let dir = spec.dir(out);
-    if dir.join("final_eval.json").is_file() {
-        return Plan::Skip;
-    }
     let config = dir.join("config.toml");
-    if config.is_file() {
-        let text = match std::fs::read_to_string(&config) {
-            Ok(t) => t,
-            Err(e) => return Plan::Refuse(format!("{}: {e}", config.display())),
-        };
-        return match TrainConfig::from_toml(&text) {
-            Ok(c) => {
-                let got = (
-                    c.preset.as_str(),
-                    c.variant.as_str(),
-                    c.seed,
-                    c.total_episodes,
-                );
-                let want = (
-                    expected.preset.as_str(),
-                    spec.variant.as_str(),
-                    spec.seed,
-                    expected.episodes,
-                );
-                if got != want || c.tasks != expected.tasks {
-                    Plan::Refuse(format!(
-                        "{}: an interrupted run of another config (preset, variant, seed, episodes, tasks = {got:?}, {:?}); move it away to rerun",
-                        config.display(),
-                        c.tasks
-                    ))
-                } else {
-                    Plan::Resume
-                }
-            }
-            Err(e) => Plan::Refuse(format!("{}: {e}", config.display())),
+    if !config.is_file() {
+        return if dir.join("final_eval.json").is_file() {
+            Plan::Refuse(format!(
+                "{}: a final_eval.json without a config.toml",
+                dir.display()
+            ))
+        } else {
+            Plan::Fresh
         };
     }
-    Plan::Fresh
+    let saved = match std::fs::read_to_string(&config)
+        .map_err(|e| e.to_string())
+        .and_then(|t| TrainConfig::from_toml(&t))
+    {
+        Ok(c) => c,
+        Err(e) => return Plan::Refuse(format!("{}: {e}", config.display())),
+    };
+    let differ = differing_fields(&saved, expected);
+    if !differ.is_empty() {
+        return Plan::Refuse(format!(
+            "{}: a run of another config (fields {}); move it away to rerun",
+            config.display(),
+            differ.join(", ")
+        ));
+    }
+    if dir.join("final_eval.json").is_file() {
+        Plan::Skip
+    } else {
+        Plan::Resume
+    }
 }
 
-/// The parts of a run's config that `replicate` asks for.
-#[derive(Clone, Debug)]
-pub struct ExpectedConfig {
-    /// Preset name.
-    pub preset: String,
-    /// Training episodes.
-    pub episodes: u64,
-    /// Tasks (empty: all).
-    pub tasks: Vec<u16>,
+/// The names of the config fields whose values differ.
+pub fn differing_fields(a: &TrainConfig, b: &TrainConfig) -> Vec<String> {
+    let table =
+        |c: &TrainConfig| -> toml::Table { toml::from_str(&c.to_toml()).expect("a config parses") };
+    let (ta, tb) = (table(a), table(b));
+    let mut keys: Vec<&String> = ta.keys().chain(tb.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    keys.into_iter()
+        .filter(|k| ta.get(*k) != tb.get(*k))
+        .cloned()
+        .collect()
+}
+
+/// The config `cawm-train train` resolves for one cell of the grid.
+pub fn expected_config(
+    args: &ReplicateArgs,
+    spec: &RunSpec,
+) -> Result<TrainConfig, ReplicateError> {
+    let train_args = crate::train::TrainArgs {
+        preset: args.preset.clone(),
+        variant: spec.variant.clone(),
+        seed: Some(spec.seed),
+        out: spec.dir(&args.out),
+        tasks: args.tasks.clone(),
+        episodes: Some(args.episodes),
+        resume: false,
+        config: None,
+        set: args.set.clone(),
+        stop_after: None,
+        quiet: true,
+    };
+    crate::train::resolve_config(&train_args).map_err(|e| ReplicateError::Usage(e.to_string()))
 }
 
 /// How one run ended, as the summary reports it.
@@ -314,11 +336,6 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
         None => std::env::current_exe()
             .map_err(|e| ReplicateError::Usage(format!("cannot find this executable: {e}")))?,
     };
-    let expected = ExpectedConfig {
-        preset: preset.name().into(),
-        episodes: args.episodes,
-        tasks: args.tasks.clone(),
-    };
     let specs: Vec<RunSpec> = args
         .variants
         .iter()
@@ -350,6 +367,7 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
             context_init: None,
             error,
         };
+        let expected = expected_config(args, spec)?;
         match plan(spec, &args.out, &expected) {
             Plan::Skip => {
                 outcomes.insert(order(spec), finished(spec, &args.out, "skipped"));
@@ -913,30 +931,30 @@ mod tests {
     fn finished_runs_are_skipped_interrupted_ones_resumed_others_refused() {
         let d = tempfile::tempdir().unwrap();
         let a = args(d.path());
-        let exp = ExpectedConfig {
-            preset: "tiny".into(),
-            episodes: 16,
-            tasks: vec![3],
-        };
         let spec = RunSpec {
             variant: "byol".into(),
             seed: 1,
         };
+        let exp = expected_config(&a, &spec).unwrap();
+        assert_eq!(
+            (exp.seed, exp.total_episodes, exp.tasks.clone()),
+            (1, 16, vec![3])
+        );
         assert_eq!(plan(&spec, d.path(), &exp), Plan::Fresh);
         let dir = spec.dir(d.path());
         std::fs::create_dir_all(&dir).unwrap();
-        let mut c = TrainConfig::new(Preset::Tiny, Variant::Byol);
-        c.seed = 1;
-        c.total_episodes = 16;
-        c.tasks = vec![3];
-        std::fs::write(dir.join("config.toml"), c.to_toml()).unwrap();
+        std::fs::write(dir.join("config.toml"), exp.to_toml()).unwrap();
         assert_eq!(plan(&spec, d.path(), &exp), Plan::Resume);
-        c.total_episodes = 32;
-        std::fs::write(dir.join("config.toml"), c.to_toml()).unwrap();
-        assert!(matches!(plan(&spec, d.path(), &exp), Plan::Refuse(_)));
         std::fs::write(dir.join("final_eval.json"), "{}").unwrap();
         assert_eq!(plan(&spec, d.path(), &exp), Plan::Skip);
-        let _ = a;
+        // Another config, even in a field replicate does not set, is refused and named.
+        let mut other = exp.clone();
+        other.dino_steps_per_update += 1;
+        std::fs::write(dir.join("config.toml"), other.to_toml()).unwrap();
+        let Plan::Refuse(why) = plan(&spec, d.path(), &exp) else {
+            panic!("refused")
+        };
+        assert!(why.contains("dino_steps_per_update"), "{why}");
     }
 
     #[test]
