@@ -305,7 +305,7 @@ fn read_final(dir: &Path) -> Option<FinalEval> {
 /// Run the grid (or only summarize it) and write the summary; progress lines go to `log`.
 /// Returns the outcome of every run.
 pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>, ReplicateError> {
-    let preset = Preset::from_name(&args.preset).ok_or_else(|| {
+    Preset::from_name(&args.preset).ok_or_else(|| {
         ReplicateError::Usage(format!(
             "--preset {}: expected tiny, small or paper",
             args.preset
