@@ -28,6 +28,8 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
     /// Optional lower and upper band (a 95% CI over seeds), same x as `points`.
     pub band: Option<Vec<(f64, f64)>>,
+    /// Palette index (the same variant keeps its colour across figures); `None`: by position.
+    pub colour: Option<usize>,
 }
 
 /// A horizontal reference line.
@@ -118,7 +120,7 @@ fn draw_panel(
         .draw()
         .map_err(|e| e.to_string())?;
     for (i, s) in p.series.iter().enumerate() {
-        let colour = COLOURS[i % COLOURS.len()];
+        let colour = COLOURS[s.colour.unwrap_or(i) % COLOURS.len()];
         if let Some(band) = &s.band {
             let mut poly: Vec<(f64, f64)> =
                 s.points.iter().zip(band).map(|(q, b)| (q.0, b.1)).collect();
@@ -170,6 +172,8 @@ pub struct Bar {
     pub value: f64,
     /// Half-width of the error bar.
     pub ci95: Option<f64>,
+    /// Palette index, as [`Series::colour`].
+    pub colour: Option<usize>,
 }
 
 /// One panel of a bar figure.
@@ -246,7 +250,7 @@ fn draw_bar_panel(
         .draw()
         .map_err(|e| e.to_string())?;
     for (i, b) in p.bars.iter().enumerate() {
-        let colour = COLOURS[i % COLOURS.len()];
+        let colour = COLOURS[b.colour.unwrap_or(i) % COLOURS.len()];
         let x = i as f64;
         chart
             .draw_series(std::iter::once(Rectangle::new(
@@ -306,11 +310,13 @@ pub fn learning_curve(
         label: "agent".into(),
         points: points.iter().map(|p| (p.0, p.1)).collect(),
         band: None,
+        colour: None,
     };
     let steps = Series {
         label: "agent".into(),
         points: points.iter().map(|p| (p.0, p.2)).collect(),
         band: None,
+        colour: None,
     };
     draw_panels(
         path,
@@ -364,6 +370,7 @@ mod tests {
             label: l.into(),
             value: v,
             ci95: Some(0.05),
+            colour: None,
         };
         let panel = BarPanel {
             title: "final".into(),

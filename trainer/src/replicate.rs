@@ -727,7 +727,7 @@ fn read_metrics(path: &Path) -> Option<Columns> {
 }
 
 /// Mean and 95% CI band over the runs of one column, at the episodes every run evaluated.
-fn aggregate(runs: &[Columns], column: &str, label: &str) -> Option<Series> {
+fn aggregate(runs: &[Columns], column: &str, label: &str, colour: usize) -> Option<Series> {
     let with: Vec<&Columns> = runs.iter().filter(|r| r.contains_key(column)).collect();
     if with.is_empty() {
         return None;
@@ -753,6 +753,7 @@ fn aggregate(runs: &[Columns], column: &str, label: &str) -> Option<Series> {
         label: format!("{label} (n={})", with.len()),
         points,
         band: (with.len() > 1).then_some(band),
+        colour: Some(colour),
     })
 }
 
@@ -782,7 +783,8 @@ fn draw_figures(args: &ReplicateArgs, s: &Summary) -> Result<(), ReplicateError>
     let series = |col: &str| -> Vec<Series> {
         by_variant
             .iter()
-            .filter_map(|(v, runs)| aggregate(runs, col, v))
+            .enumerate()
+            .filter_map(|(i, (v, runs))| aggregate(runs, col, v, i))
             .collect()
     };
     let refs = |random: Option<f64>, optimal: Option<f64>| -> Vec<Reference> {
@@ -829,13 +831,15 @@ fn draw_figures(args: &ReplicateArgs, s: &Summary) -> Result<(), ReplicateError>
     let bars = |f: &dyn Fn(&VariantSummary) -> MeanCi| -> Vec<crate::plot::Bar> {
         s.variants
             .iter()
-            .filter(|v| v.runs > 0)
-            .map(|v| {
+            .enumerate()
+            .filter(|(_, v)| v.runs > 0)
+            .map(|(i, v)| {
                 let (m, c) = f(v);
                 crate::plot::Bar {
                     label: v.variant.clone(),
                     value: m.unwrap_or(0.0),
                     ci95: c,
+                    colour: Some(i),
                 }
             })
             .collect()

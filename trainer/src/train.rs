@@ -928,6 +928,7 @@ fn draw_curve(
             label: label.into(),
             points,
             band: None,
+            colour: None,
         };
         let mut quality = vec![series("probe accuracy of c_task", acc)];
         if let Some(nmi) = column("context/nmi") {
