@@ -4,9 +4,7 @@ mod common;
 
 use cawm_core::model::{ModelArch, Preset, TensorName, Variant};
 use cawm_core::rng::Rng;
-use cawm_core::weights::{
-    DType, JsonErrorKind, Precision, Shape, Weights, WeightsError,
-};
+use cawm_core::weights::{DType, JsonErrorKind, Precision, Shape, Weights, WeightsError};
 use common::*;
 
 const TINY: ModelArch = ModelArch::new(Preset::Tiny, Variant::Byol);

@@ -2,7 +2,7 @@
 
 mod common;
 
-use cawm_core::agent::{Agent, AgentError, workspace_len};
+use cawm_core::agent::{Agent, AgentError, workspace_len, workspace_len_for};
 use cawm_core::env::{Action, Cell, OBS_LEN, Scene, foveate};
 use cawm_core::model::{ModelArch, Preset, Variant};
 use cawm_core::rng::Rng;
@@ -208,13 +208,16 @@ fn context_variants_need_a_context_and_paper_is_unsupported() {
         Agent::new(weights, &mut ws).err(),
         Some(AgentError::Unsupported(Unsupported::ResNetEncoder))
     );
-    let mut short = vec![0.0; workspace_len(&TINY) - 1];
+    // An f32 file needs its own precision's length (`workspace_len` covers every precision).
+    let needed = workspace_len_for(&TINY, Precision::F32);
+    assert!(needed <= workspace_len(&TINY));
+    let mut short = vec![0.0; needed - 1];
     let tiny = valid_file(&TINY, Precision::F32, 12);
     assert_eq!(
         Agent::new(Weights::from_bytes(&tiny).unwrap(), &mut short).err(),
         Some(AgentError::WorkspaceSize {
-            needed: workspace_len(&TINY),
-            got: workspace_len(&TINY) - 1
+            needed,
+            got: needed - 1
         })
     );
 }

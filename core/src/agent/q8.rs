@@ -2,14 +2,14 @@
 //! [`crate::weights::q8`]), on typed views of the caller's `[f32]` workspace.
 //!
 //! Layout (offsets in 4-byte words, in this order): `u8` outputs of even-numbered
-//! convolutions, of odd-numbered ones, one block of convolution weights widened to `i16`, the `i16`
+//! convolutions, of odd-numbered ones (first the glimpse as CHW planes), one block of convolution weights widened to `i16`, the `i16`
 //! scratch (the im2col patches of one output row, then the fc and LSTM inputs widened), the fc output
 //! (`i32`), the LSTM input `x = [z, e(a), c_task]` (`i8`), `h` (`i16`, Q15), `c` (`i32`, Q15), the
 //! gates (`i32`, Q12) and the 81 logits (`i32`, Q16). Every region starts on a word.
 
 use crate::model::{EncoderArch, ModelArch};
 use crate::nn::conv::Input;
-use crate::nn::q8::conv::{Input as Q8Input, MR, conv2d_relu_q8};
+use crate::nn::q8::conv::{Input as Q8Input, MR, conv2d_relu_q8, window_to_chw};
 use crate::nn::q8::linear::linear_q8;
 use crate::nn::q8::lstm::lstm_cell_q8;
 use crate::nn::q8::norm::layer_norm_q8;
@@ -65,6 +65,8 @@ impl Q8Layout {
         }
         patches = max(patches, arch.lstm.input_dim);
         let hidden = arch.lstm.hidden;
+        // The odd region also holds the glimpse as CHW planes for the first convolution.
+        let odd = max(odd, arch.obs_channels * arch.obs_size * arch.obs_size);
         let odd_at = words(even);
         let wide_at = odd_at + words(odd);
         let patches_at = wide_at + words(2 * wide);
@@ -172,7 +174,7 @@ pub(crate) fn forward(
     let x = &mut x[..arch.lstm.input_dim];
     let h = &mut h[..arch.lstm.hidden];
 
-    let first = match *input {
+    let glimpse = match *input {
         Input::Hwc {
             pixels,
             width,
@@ -191,6 +193,8 @@ pub(crate) fn forward(
         // The agent only ever passes glimpses of u8 images.
         Input::Chw { side, .. } => Q8Input::Chw { data: &[], side },
     };
+    // The glimpse as CHW planes in the odd region (free until the second convolution).
+    window_to_chw(&glimpse, odd);
     let mut side = arch.obs_size;
     for (i, layer) in convs.layers().iter().enumerate() {
         let (t, rq) = (&w.convs[i], w.q8.conv_rq[i].bytes());
@@ -198,6 +202,8 @@ pub(crate) fn forward(
         let out_len = layer.out_channels * os * os;
         let (wb, bb) = (t.w.bytes(), t.b.bytes());
         if i == 0 {
+            let (planes, _) = odd.split_at(arch.obs_channels * side * side);
+            let first = Q8Input::Chw { data: planes, side };
             conv2d_relu_q8(
                 layer,
                 &first,

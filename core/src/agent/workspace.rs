@@ -90,8 +90,8 @@ pub const fn workspace_len(arch: &ModelArch) -> usize {
 }
 
 /// Length in f32 of the workspace for `arch` at one precision: what [`workspace_len`] gives
-/// for f32 and f16 files, and less than half of it for a q8 file (its activations are bytes,
-/// packed four to an f32 slot), for firmware that links one q8 agent:
+/// for f32 and f16 files, and less for a q8 file (its activations are bytes, packed four to an
+/// f32 slot), for firmware that links one q8 agent:
 ///
 /// ```
 /// use cawm_core::agent::{workspace_len, workspace_len_for};
@@ -101,7 +101,7 @@ pub const fn workspace_len(arch: &ModelArch) -> usize {
 /// const SMALL: ModelArch = ModelArch::new(Preset::Small, Variant::Byol);
 /// static WORKSPACE: [f32; workspace_len_for(&SMALL, Precision::Q8)] =
 ///     [0.0; workspace_len_for(&SMALL, Precision::Q8)];
-/// assert!(WORKSPACE.len() * 2 < workspace_len(&SMALL));
+/// assert!(WORKSPACE.len() * 3 < workspace_len(&SMALL) * 2);
 /// ```
 pub const fn workspace_len_for(arch: &ModelArch, precision: Precision) -> usize {
     match precision {

@@ -68,7 +68,10 @@
 //! | `wm.open_loop.w_ih`, `wm.open_loop.w_hh`, `wm.open_loop.b` | input `action_embed_dim` | no |
 //! | `wm.predictor.fc0.{w,b}`, `wm.predictor.fc1.{w,b}` | `[p, hidden]`, `[feature_dim, p]` | no |
 //!
-//! The EMA target encoder is a training device and never written.
+//! The EMA target encoder is a training device and never written. A `q8` file holds the
+//! decision tensors only, in integers, with their requantization tensors
+//! (`encoder.conv0.requant`, `encoder.norm.eps`, `wm.lstm.requant`, ...): that layout and its
+//! number formats are in `weights::q8` (`for_each_q8_tensor`).
 //!
 //! # The context module (`cawm`)
 //!

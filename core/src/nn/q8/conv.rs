@@ -49,6 +49,39 @@ impl Input<'_> {
     }
 }
 
+/// The `side x side` window of an HWC image (`Input::Hwc`) as `[3, side, side]` planes in
+/// `planes` (0 outside the image), so that a convolution gathers contiguous rows.
+pub(crate) fn window_to_chw(input: &Input<'_>, planes: &mut [u8]) {
+    let Input::Hwc {
+        pixels,
+        width,
+        height,
+        x0,
+        y0,
+        side,
+    } = *input
+    else {
+        return;
+    };
+    let planes = &mut planes[..3 * side * side];
+    planes.fill(0);
+    let (xa, xb) = valid_range(x0 as isize, side, 0, width as isize);
+    for y in 0..side {
+        let iy = y0 as isize + y as isize;
+        if iy < 0 || iy >= height as isize || xa == xb {
+            continue;
+        }
+        let first = (iy as usize * width + (x0 as isize + xa as isize) as usize) * 3;
+        let src = &pixels[first..first + (xb - xa) * 3];
+        for c in 0..3 {
+            let dst = &mut planes[(c * side + y) * side + xa..(c * side + y) * side + xb];
+            for (d, px) in dst.iter_mut().zip(src[c..].iter().step_by(3)) {
+                *d = *px;
+            }
+        }
+    }
+}
+
 /// The `k` offsets `a..b` of a patch starting at `start` that land in `lo..hi`.
 #[inline]
 fn valid_range(start: isize, k: usize, lo: isize, hi: isize) -> (usize, usize) {
@@ -68,6 +101,7 @@ fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patc
             Input::Chw { data, side } => {
                 let (xa, xb) = valid_range(ix0, k, 0, side as isize);
                 let (ya, yb) = valid_range(iy0, k, 0, side as isize);
+                let inside = xa == 0 && xb == k;
                 for c in 0..layer.in_channels {
                     for ky in 0..k {
                         let dst = &mut patch[(c * k + ky) * k..(c * k + ky + 1) * k];
@@ -77,12 +111,22 @@ fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patc
                         }
                         let iy = (iy0 + ky as isize) as usize;
                         let row = &data[(c * side + iy) * side..(c * side + iy + 1) * side];
-                        dst[..xa].fill(0);
-                        let x = (ix0 + xa as isize) as usize;
-                        for (d, &v) in dst[xa..xb].iter_mut().zip(&row[x..x + (xb - xa)]) {
-                            *d = v as i16;
+                        if inside {
+                            // The common case: the whole kernel row is inside the image.
+                            let x = ix0 as usize;
+                            for (d, &v) in dst.iter_mut().zip(&row[x..x + k]) {
+                                *d = v as i16;
+                            }
+                        } else {
+                            for (j, d) in dst.iter_mut().enumerate() {
+                                let ix = ix0 + j as isize;
+                                *d = if j >= xa && j < xb {
+                                    row[ix as usize] as i16
+                                } else {
+                                    0
+                                };
+                            }
                         }
-                        dst[xb..].fill(0);
                     }
                 }
             }
@@ -307,6 +351,19 @@ mod tests {
         let os = layer.out_size(side);
         let mut patches = vec![0x5A5Ai16; os * 48];
         let mut wide = vec![0x5A5Ai16; 6 * 48];
+        let mut planes = vec![7u8; 3 * side * side];
+        window_to_chw(
+            &Input::Hwc {
+                pixels: &pixels,
+                width,
+                height,
+                x0,
+                y0,
+                side,
+            },
+            &mut planes,
+        );
+        assert_eq!(planes, chw);
         for input in [
             Input::Chw { data: &chw, side },
             Input::Hwc {

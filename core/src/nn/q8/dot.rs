@@ -4,8 +4,10 @@
 //! for every layer the loader accepts, so every path gives the same bits.
 //!
 //! On x86_64, SSE2 (always present there) runs `pmaddwd`: eight `i16` products summed in
-//! pairs into four `i32` lanes per instruction ([`sse2`]); elsewhere a portable loop in fixed
-//! lanes. The shared test checks both against the scalar reference for equality.
+//! pairs into four `i32` lanes per instruction (`sse2`); a build with AVX2 enabled
+//! (`-C target-cpu=native` on this machine) runs its 256-bit form (`avx2`); elsewhere a portable
+//! loop in fixed lanes. The shared test checks the path a build runs and the portable one
+//! against the scalar reference, for equality.
 
 /// Elements per block: one 128-bit vector of `i16`.
 const B: usize = 8;
@@ -13,7 +15,15 @@ const B: usize = 8;
 /// `R` dot products of the `i8` rows `w` with `x` (each row at least `x.len()` long).
 #[inline(always)]
 pub(crate) fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
-    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    {
+        avx2::dot_rows(w, x)
+    }
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "sse2",
+        not(target_feature = "avx2")
+    ))]
     {
         sse2::dot_rows(w, x)
     }
@@ -30,7 +40,15 @@ pub(crate) fn dot_tile<const MR: usize, const NR: usize>(
     w: [&[i16]; MR],
     x: [&[i16]; NR],
 ) -> [[i32; NR]; MR] {
-    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    {
+        avx2::dot_tile(w, x)
+    }
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "sse2",
+        not(target_feature = "avx2")
+    ))]
     {
         sse2::dot_tile(w, x)
     }
@@ -104,7 +122,11 @@ pub(crate) fn dot_ref(w: &[i32], x: &[i32]) -> i32 {
     w.iter().zip(x).map(|(a, b)| a * b).sum()
 }
 
-#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "sse2",
+    not(target_feature = "avx2")
+))]
 #[allow(unsafe_code)]
 mod sse2 {
     use super::B;
@@ -222,6 +244,101 @@ mod sse2 {
     }
 }
 
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[allow(unsafe_code)]
+mod avx2 {
+    use core::arch::x86_64::*;
+
+    /// Elements per block: one 256-bit vector of `i16`.
+    const V: usize = 16;
+
+    #[inline(always)]
+    fn hsum(v: __m256i) -> i32 {
+        let mut lanes = [0i32; 8];
+        // SAFETY: `lanes` is 32 writable bytes; the store is unaligned.
+        unsafe { _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, v) };
+        lanes.iter().fold(0i32, |s, &l| s.wrapping_add(l))
+    }
+
+    #[inline(always)]
+    pub(super) fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
+        let len = x.len();
+        for r in &w {
+            assert!(r.len() >= len, "weight row shorter than x");
+        }
+        let whole = len / V * V;
+        // SAFETY: zeroing needs no memory access.
+        let mut acc = [unsafe { _mm256_setzero_si256() }; R];
+        let mut i = 0;
+        while i < whole {
+            // SAFETY: `i + 16 <= whole <= len`, and every row holds `len` elements (asserted);
+            // the loads are unaligned.
+            unsafe {
+                let xv = _mm256_loadu_si256(x.as_ptr().add(i) as *const __m256i);
+                for r in 0..R {
+                    let wb = _mm_loadu_si128(w[r].as_ptr().add(i) as *const __m128i);
+                    let wv = _mm256_cvtepi8_epi16(wb);
+                    acc[r] = _mm256_add_epi32(acc[r], _mm256_madd_epi16(wv, xv));
+                }
+            }
+            i += V;
+        }
+        let mut out = [0i32; R];
+        for r in 0..R {
+            out[r] = hsum(acc[r]);
+            for k in whole..len {
+                out[r] += w[r][k] as i32 * x[k] as i32;
+            }
+        }
+        out
+    }
+
+    #[inline(always)]
+    pub(super) fn dot_tile<const MR: usize, const NR: usize>(
+        w: [&[i16]; MR],
+        x: [&[i16]; NR],
+    ) -> [[i32; NR]; MR] {
+        let len = x[0].len();
+        for r in &x {
+            assert!(r.len() == len, "tile rows of unequal length");
+        }
+        for r in &w {
+            assert!(r.len() >= len, "weight row shorter than x");
+        }
+        let whole = len / V * V;
+        // SAFETY: zeroing needs no memory access.
+        let mut acc = [[unsafe { _mm256_setzero_si256() }; NR]; MR];
+        let mut i = 0;
+        while i < whole {
+            // SAFETY: `i + 16 <= whole <= len`, and every row holds `len` elements (asserted);
+            // the loads are unaligned.
+            unsafe {
+                let mut xv = [_mm256_setzero_si256(); NR];
+                for n in 0..NR {
+                    xv[n] = _mm256_loadu_si256(x[n].as_ptr().add(i) as *const __m256i);
+                }
+                for m in 0..MR {
+                    let wv = _mm256_loadu_si256(w[m].as_ptr().add(i) as *const __m256i);
+                    for n in 0..NR {
+                        acc[m][n] = _mm256_add_epi32(acc[m][n], _mm256_madd_epi16(wv, xv[n]));
+                    }
+                }
+            }
+            i += V;
+        }
+        let mut out = [[0i32; NR]; MR];
+        for m in 0..MR {
+            for n in 0..NR {
+                out[m][n] = hsum(acc[m][n]);
+                for k in whole..len {
+                    out[m][n] += w[m][k] as i32 * x[n][k] as i32;
+                }
+            }
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -237,7 +354,13 @@ mod tests {
     #[test]
     #[allow(clippy::needless_range_loop)] // (row, column) indices read clearer here.
     fn every_path_equals_the_scalar_reference_for_every_length_and_tile() {
-        #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        std::eprintln!("q8 dot: AVX2 path checked against the portable one and the reference");
+        #[cfg(all(
+            target_arch = "x86_64",
+            target_feature = "sse2",
+            not(target_feature = "avx2")
+        ))]
         std::eprintln!("q8 dot: SSE2 path checked against the portable one and the reference");
         #[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
         std::eprintln!("q8 dot: NO SIMD path on this target, the portable one only");

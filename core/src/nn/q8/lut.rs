@@ -10,7 +10,7 @@ use super::round_shift;
 
 /// The sigmoid table (Q15 outputs), see the module docs.
 #[rustfmt::skip]
-pub const SIGMOID_Q15: [i16; 1025] = [
+pub static SIGMOID_Q15: [i16; 1025] = [
     0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
     0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
     0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
