@@ -297,6 +297,18 @@ mod tests {
     }
 
     #[test]
+    fn the_paper_net_pools_resnet18_to_512_and_projects_512_1024_1024() {
+        let device = Device::default();
+        let arch = ContextArch::new(Preset::Paper);
+        let net = DinoNetConfig::new().init(&arch, &device);
+        assert_eq!(net.projector.fc0.weight.val().dims(), [512, 1024]);
+        assert_eq!(net.projector.fc1.weight.val().dims(), [1024, 1024]);
+        let x = Tensor::<4>::random([2, 3, 84, 84], Distribution::Uniform(0.0, 1.0), &device);
+        let (p, l) = net.forward(x);
+        assert_eq!((p.dims(), l.dims()), ([2, 512], [2, 64]));
+    }
+
+    #[test]
     fn context_of_is_a_parameter_free_layer_norm() {
         let device = Device::default();
         let x = Tensor::<2>::from_data(
