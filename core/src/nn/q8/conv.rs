@@ -82,6 +82,37 @@ pub(crate) fn window_to_chw(input: &Input<'_>, planes: &mut [u8]) {
     }
 }
 
+/// `dst[i] = src[i]` widened, in fixed chunks of 4 (kernel rows are short: a loop of runtime
+/// length would run in the scalar tail of a wide vector loop).
+#[inline(always)]
+fn widen(src: &[u8], dst: &mut [i16]) {
+    let mut d = dst.chunks_exact_mut(4);
+    let mut s = src.chunks_exact(4);
+    for (dc, sc) in (&mut d).zip(&mut s) {
+        for j in 0..4 {
+            dc[j] = sc[j] as i16;
+        }
+    }
+    for (dv, &sv) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *dv = sv as i16;
+    }
+}
+
+/// `dst[i] = src[i]` sign-extended, in fixed chunks of 16.
+#[inline(always)]
+fn widen_i8(src: &[i8], dst: &mut [i16]) {
+    let mut d = dst.chunks_exact_mut(16);
+    let mut s = src.chunks_exact(16);
+    for (dc, sc) in (&mut d).zip(&mut s) {
+        for j in 0..16 {
+            dc[j] = sc[j] as i16;
+        }
+    }
+    for (dv, &sv) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *dv = sv as i16;
+    }
+}
+
 /// The `k` offsets `a..b` of a patch starting at `start` that land in `lo..hi`.
 #[inline]
 fn valid_range(start: isize, k: usize, lo: isize, hi: isize) -> (usize, usize) {
@@ -114,9 +145,7 @@ fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patc
                         if inside {
                             // The common case: the whole kernel row is inside the image.
                             let x = ix0 as usize;
-                            for (d, &v) in dst.iter_mut().zip(&row[x..x + k]) {
-                                *d = v as i16;
-                            }
+                            widen(&row[x..x + k], dst);
                         } else {
                             for (j, d) in dst.iter_mut().enumerate() {
                                 let ix = ix0 + j as isize;
@@ -201,9 +230,7 @@ pub(crate) fn conv2d_relu_q8(
         while o < oc {
             let m = if o + MR <= oc { MR } else { 1 };
             // This block's weights, widened (a few percent of the block's multiply-adds).
-            for (d, &v) in wide[..m * kk].iter_mut().zip(&w[o * kk..(o + m) * kk]) {
-                *d = v as i16;
-            }
+            widen_i8(&w[o * kk..(o + m) * kk], &mut wide[..m * kk]);
             if m == MR {
                 rows.run::<MR>(&wide[..MR * kk], o, out);
             } else {

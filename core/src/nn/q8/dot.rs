@@ -4,10 +4,10 @@
 //! for every layer the loader accepts, so every path gives the same bits.
 //!
 //! On x86_64, SSE2 (always present there) runs `pmaddwd`: eight `i16` products summed in
-//! pairs into four `i32` lanes per instruction (`sse2`); a build with AVX2 enabled
-//! (`-C target-cpu=native` on this machine) runs its 256-bit form (`avx2`); elsewhere a portable
-//! loop in fixed lanes. The shared test checks the path a build runs and the portable one
-//! against the scalar reference, for equality.
+//! pairs into four `i32` lanes per instruction (`sse2`); a build with AVX2 or AVX-512BW enabled
+//! (`-C target-cpu=native` on this machine) runs its 256- or 512-bit form (`avx2`, `avx512`);
+//! elsewhere a portable loop in fixed lanes. The shared test checks the path a build runs and
+//! the portable one against the scalar reference, for equality.
 
 /// Elements per block: one 128-bit vector of `i16`.
 const B: usize = 8;
@@ -15,7 +15,15 @@ const B: usize = 8;
 /// `R` dot products of the `i8` rows `w` with `x` (each row at least `x.len()` long).
 #[inline(always)]
 pub(crate) fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512bw"))]
+    {
+        avx512::dot_rows(w, x)
+    }
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx2",
+        not(target_feature = "avx512bw")
+    ))]
     {
         avx2::dot_rows(w, x)
     }
@@ -40,7 +48,15 @@ pub(crate) fn dot_tile<const MR: usize, const NR: usize>(
     w: [&[i16]; MR],
     x: [&[i16]; NR],
 ) -> [[i32; NR]; MR] {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512bw"))]
+    {
+        avx512::dot_tile(w, x)
+    }
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx2",
+        not(target_feature = "avx512bw")
+    ))]
     {
         avx2::dot_tile(w, x)
     }
@@ -244,7 +260,11 @@ mod sse2 {
     }
 }
 
-#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "avx2",
+    not(target_feature = "avx512bw")
+))]
 #[allow(unsafe_code)]
 mod avx2 {
     use core::arch::x86_64::*;
@@ -339,6 +359,101 @@ mod avx2 {
     }
 }
 
+#[cfg(all(target_arch = "x86_64", target_feature = "avx512bw"))]
+#[allow(unsafe_code)]
+mod avx512 {
+    use core::arch::x86_64::*;
+
+    /// Elements per block: one 512-bit vector of `i16`.
+    const V: usize = 32;
+
+    #[inline(always)]
+    fn hsum(v: __m512i) -> i32 {
+        let mut lanes = [0i32; 16];
+        // SAFETY: `lanes` is 64 writable bytes; the store is unaligned.
+        unsafe { _mm512_storeu_si512(lanes.as_mut_ptr() as *mut __m512i, v) };
+        lanes.iter().fold(0i32, |s, &l| s.wrapping_add(l))
+    }
+
+    #[inline(always)]
+    pub(super) fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
+        let len = x.len();
+        for r in &w {
+            assert!(r.len() >= len, "weight row shorter than x");
+        }
+        let whole = len / V * V;
+        // SAFETY: zeroing needs no memory access.
+        let mut acc = [unsafe { _mm512_setzero_si512() }; R];
+        let mut i = 0;
+        while i < whole {
+            // SAFETY: `i + 32 <= whole <= len`, and every row holds `len` elements (asserted);
+            // the loads are unaligned.
+            unsafe {
+                let xv = _mm512_loadu_si512(x.as_ptr().add(i) as *const __m512i);
+                for r in 0..R {
+                    let wb = _mm256_loadu_si256(w[r].as_ptr().add(i) as *const __m256i);
+                    let wv = _mm512_cvtepi8_epi16(wb);
+                    acc[r] = _mm512_add_epi32(acc[r], _mm512_madd_epi16(wv, xv));
+                }
+            }
+            i += V;
+        }
+        let mut out = [0i32; R];
+        for r in 0..R {
+            out[r] = hsum(acc[r]);
+            for k in whole..len {
+                out[r] += w[r][k] as i32 * x[k] as i32;
+            }
+        }
+        out
+    }
+
+    #[inline(always)]
+    pub(super) fn dot_tile<const MR: usize, const NR: usize>(
+        w: [&[i16]; MR],
+        x: [&[i16]; NR],
+    ) -> [[i32; NR]; MR] {
+        let len = x[0].len();
+        for r in &x {
+            assert!(r.len() == len, "tile rows of unequal length");
+        }
+        for r in &w {
+            assert!(r.len() >= len, "weight row shorter than x");
+        }
+        let whole = len / V * V;
+        // SAFETY: zeroing needs no memory access.
+        let mut acc = [[unsafe { _mm512_setzero_si512() }; NR]; MR];
+        let mut i = 0;
+        while i < whole {
+            // SAFETY: `i + 32 <= whole <= len`, and every row holds `len` elements (asserted);
+            // the loads are unaligned.
+            unsafe {
+                let mut xv = [_mm512_setzero_si512(); NR];
+                for n in 0..NR {
+                    xv[n] = _mm512_loadu_si512(x[n].as_ptr().add(i) as *const __m512i);
+                }
+                for m in 0..MR {
+                    let wv = _mm512_loadu_si512(w[m].as_ptr().add(i) as *const __m512i);
+                    for n in 0..NR {
+                        acc[m][n] = _mm512_add_epi32(acc[m][n], _mm512_madd_epi16(wv, xv[n]));
+                    }
+                }
+            }
+            i += V;
+        }
+        let mut out = [[0i32; NR]; MR];
+        for m in 0..MR {
+            for n in 0..NR {
+                out[m][n] = hsum(acc[m][n]);
+                for k in whole..len {
+                    out[m][n] += w[m][k] as i32 * x[n][k] as i32;
+                }
+            }
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -354,7 +469,13 @@ mod tests {
     #[test]
     #[allow(clippy::needless_range_loop)] // (row, column) indices read clearer here.
     fn every_path_equals_the_scalar_reference_for_every_length_and_tile() {
-        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx512bw"))]
+        std::eprintln!("q8 dot: AVX-512BW path checked against the portable one and the reference");
+        #[cfg(all(
+            target_arch = "x86_64",
+            target_feature = "avx2",
+            not(target_feature = "avx512bw")
+        ))]
         std::eprintln!("q8 dot: AVX2 path checked against the portable one and the reference");
         #[cfg(all(
             target_arch = "x86_64",
