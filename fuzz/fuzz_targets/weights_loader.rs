@@ -3,7 +3,7 @@
 //! episode and decides (an error is fine, a panic is not); an error's message formats.
 #![no_main]
 
-use cawm_core::agent::{Agent, workspace_len};
+use cawm_core::agent::{Agent, workspace_len_for};
 use cawm_core::env::OBS_LEN;
 use cawm_core::weights::Weights;
 use libfuzzer_sys::fuzz_target;
@@ -19,7 +19,7 @@ fuzz_target!(|data: &[u8]| {
     };
     // Display of every accepted file's metadata must not panic either.
     let _ = weights.metadata("format_version");
-    let mut ws = vec![0.0f32; workspace_len(weights.arch())];
+    let mut ws = vec![0.0f32; workspace_len_for(weights.arch(), weights.precision())];
     let Ok(mut agent) = Agent::new(weights, &mut ws) else {
         return;
     };
