@@ -1,8 +1,13 @@
 //! Diagnostic: how fast can the `small` agent learn, supervised, the greedy action toward one
 //! task's target from a single glimpse? (Upper bound on what PPO can do with the same steps.)
+//!
+//! `cargo run --release -p cawm-trainer --example localize_probe -- [TASK] [LR]` prints the loss,
+//! the accuracy and the mean |z| and |h| every 25 steps of 128 random cells. Switches (env vars):
+//! `NORM=1` standardizes the input, `DIRECT=1` reads the logits from `z` by a fresh linear layer
+//! (no LSTM), `HEADH=1` from `h` by a fresh plain-init linear layer. The README's "what was found"
+//! list quotes its measurements (27% -> 41% -> 79% after 300 steps).
 use burn::module::Module;
-use burn::module::Module as _;
-use burn::optim::{AdamWConfig, GradientsParams, Optimizer};
+use burn::optim::{AdamWConfig, GradientsParams};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use cawm_core::assets::TaskSet;
 use cawm_core::env::{Action, Cell, OBS_LEN, foveate, hwc_to_chw_f32};
@@ -13,7 +18,7 @@ use cawm_trainer::nn::init_agent;
 fn main() {
     let task: usize = std::env::args().nth(1).map_or(3, |s| s.parse().unwrap());
     let lr: f64 = std::env::args().nth(2).map_or(3e-4, |s| s.parse().unwrap());
-    let set = TaskSet::load(&std::path::Path::new("assets/tasks.toml")).unwrap();
+    let set = TaskSet::load(std::path::Path::new("assets/tasks.toml")).unwrap();
     let tasks = set.tasks();
     let t = &tasks[task];
     let device = Device::default().autodiff();
