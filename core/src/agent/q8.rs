@@ -7,6 +7,7 @@
 //! (`i32`), the LSTM input `x = [z, e(a), c_task]` (`i8`), `h` (`i16`, Q15), `c` (`i32`, Q15), the
 //! gates (`i32`, Q12) and the 81 logits (`i32`, Q16). Every region starts on a word.
 
+use super::workspace::max;
 use crate::model::{EncoderArch, ModelArch};
 use crate::nn::conv::Input;
 use crate::nn::q8::conv::{Input as Q8Input, MR, conv2d_relu_q8, window_to_chw};
@@ -29,10 +30,6 @@ pub(crate) struct Q8Layout {
     pub(crate) gates: usize,
     pub(crate) logits: usize,
     pub(crate) total: usize,
-}
-
-const fn max(a: usize, b: usize) -> usize {
-    if a > b { a } else { b }
 }
 
 /// Words holding `bytes` bytes.

@@ -21,7 +21,8 @@ pub(crate) struct Layout {
     pub(crate) total: usize,
 }
 
-const fn max(a: usize, b: usize) -> usize {
+/// `max` in a `const fn` (shared by the f32 and q8 layouts).
+pub(crate) const fn max(a: usize, b: usize) -> usize {
     if a > b { a } else { b }
 }
 
