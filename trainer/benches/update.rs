@@ -78,6 +78,7 @@ fn bench(c: &mut Criterion) {
             let (l, m) = train_step(
                 learner.take().unwrap(),
                 &batch,
+                None,
                 &arch,
                 &cfg,
                 &coefs,

@@ -101,6 +101,18 @@ pub struct TrainConfig {
     /// whether the learner can learn at all when the reward is dense; it is not the benchmark.
     #[serde(default)]
     pub diagnostic_shaping: f64,
+    /// Weight of the hindsight shortcut imitation loss ([`crate::shortcut`]): cross-entropy of
+    /// the policy toward the shortcut saccade of each step of a successful episode, computed
+    /// from the reward and the agent's own actions only. 0: pure PPO, as in the paper.
+    /// On by default: without it PPO does not learn the shipped scenes in 4000 episodes.
+    #[serde(default)]
+    pub shortcut_coef: f64,
+    /// Replayed shortcut-labelled glimpses per minibatch (0: only the update's own episodes).
+    #[serde(default)]
+    pub shortcut_replay: usize,
+    /// Glimpses the shortcut replay buffer holds (the most recent successes).
+    #[serde(default = "default_shortcut_buffer")]
+    pub shortcut_buffer: usize,
 
     // --- context module (DINO, `cawm`) and the other context sources --------------------------
     /// DINO student temperature `tau_s` (DINO's default).
@@ -223,6 +235,9 @@ impl TrainConfig {
             reward_norm_ema: 0.99,
             wm_coef: 0.1,
             diagnostic_shaping: 0.0,
+            shortcut_coef: 0.5,
+            shortcut_replay: 64,
+            shortcut_buffer: default_shortcut_buffer(),
             dino_student_temp: ctx::student_temp(),
             dino_teacher_temp: ctx::teacher_temp(),
             dino_center_momentum: ctx::center_momentum(),
@@ -358,6 +373,7 @@ impl TrainConfig {
             ("intrinsic_coef", self.intrinsic_coef),
             ("wm_coef", self.wm_coef),
             ("diagnostic_shaping", self.diagnostic_shaping),
+            ("shortcut_coef", self.shortcut_coef),
             ("dino_coef", self.dino_coef),
         ] {
             if !(v.is_finite() && v >= 0.0) {
@@ -425,6 +441,10 @@ impl TrainConfig {
     pub fn from_toml(text: &str) -> Result<TrainConfig, String> {
         toml::from_str(text).map_err(|e| e.to_string())
     }
+}
+
+fn default_shortcut_buffer() -> usize {
+    4096
 }
 
 fn default_eval_min_episodes() -> usize {

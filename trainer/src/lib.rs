@@ -20,4 +20,5 @@ pub mod replicate;
 pub mod rollout;
 pub mod run;
 pub mod scanpath;
+pub mod shortcut;
 pub mod train;

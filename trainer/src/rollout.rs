@@ -334,6 +334,11 @@ pub struct SeqBatch {
     pub returns: Vec<f32>,
     /// 1 for steps with an action `[B, T]`.
     pub ppo_mask: Vec<f32>,
+    /// Hindsight shortcut action of each step of a successful episode `[B, T]`
+    /// ([`crate::shortcut`]); 0 elsewhere.
+    pub shortcut_actions: Vec<i64>,
+    /// 1 where `shortcut_actions` holds a label `[B, T]`.
+    pub shortcut_mask: Vec<f32>,
     /// Valid open-loop predictions `[B, T, K]`.
     pub wm_mask: Vec<f32>,
     /// EMA-target embeddings of the observations `[B, T, F]` (padding 0).
@@ -386,6 +391,8 @@ pub fn build_batch(
         advantages: vec![0.0; bt],
         returns: vec![0.0; bt],
         ppo_mask: vec![0.0; bt],
+        shortcut_actions: vec![0; bt],
+        shortcut_mask: vec![0.0; bt],
         wm_mask: Vec::new(),
         target_z: vec![0.0; bt * f],
         context: vec![0.0; bt * cd],
@@ -400,6 +407,7 @@ pub fn build_batch(
     for (j, s) in seqs.iter().enumerate() {
         let r = &records[s.episode];
         let l = r.len();
+        let shortcut = crate::shortcut::shortcut_actions(&r.actions, r.terminated);
         if s.start > 0 {
             let p = (s.start - 1) * hidden;
             out.h0[j * hidden..(j + 1) * hidden].copy_from_slice(&r.h[p..p + hidden]);
@@ -427,6 +435,10 @@ pub fn build_batch(
                 out.advantages[i] = extra.advantages[s.episode][e];
                 out.returns[i] = extra.returns[s.episode][e];
                 out.ppo_mask[i] = 1.0;
+                if let Some(labels) = &shortcut {
+                    out.shortcut_actions[i] = labels[e] as i64;
+                    out.shortcut_mask[i] = 1.0;
+                }
             }
         }
     }
@@ -483,7 +495,9 @@ mod tests {
     #[test]
     fn a_batch_pads_masks_and_starts_from_the_stored_state() {
         let (hidden, f, k, t_len) = (2, 1, 2, 4);
-        let recs = vec![record(5, hidden), record(1, hidden)];
+        let mut recs = vec![record(5, hidden), record(1, hidden)];
+        recs[1].terminated = true;
+        recs[1].truncated = false;
         let adv: Vec<Vec<f32>> = recs
             .iter()
             .map(|r| (0..r.len()).map(|t| t as f32 + 1.0).collect())
@@ -541,6 +555,10 @@ mod tests {
         assert_eq!(m(0), [1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
         assert_eq!(m(1), [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
         assert_eq!(m(2), m(1));
+        // Shortcut labels only for the successful episode (1): its one action is its own label.
+        assert_eq!(row(&b.shortcut_mask, 0), [0.0; 4]);
+        assert_eq!(row(&b.shortcut_mask, 2), [1.0, 0.0, 0.0, 0.0]);
+        assert_eq!(&b.shortcut_actions[8..10], &[10, 0]);
     }
 
     #[test]

@@ -67,6 +67,7 @@ use crate::rollout::{
 use crate::run::{
     MetricsRow, RunDir, RunError, decode_sections, encode_sections, write_atomic, write_metrics_csv,
 };
+use crate::shortcut::ShortcutReplay;
 
 /// Why a training run could not start or go on.
 #[derive(Debug, thiserror::Error)]
@@ -129,6 +130,9 @@ pub struct UpdateMetrics {
     pub byol: f64,
     /// `losses/grad_norm` (before clipping).
     pub grad_norm: f64,
+    /// `losses/shortcut` (hindsight shortcut cross-entropy; 0 when `shortcut_coef` is 0).
+    #[serde(default)]
+    pub shortcut: f64,
     /// `charts/int_reward_mean` (normalized intrinsic reward per transition).
     pub int_reward_mean: f64,
     /// `charts/int_reward_std`.
@@ -142,7 +146,7 @@ pub struct UpdateMetrics {
 }
 
 impl UpdateMetrics {
-    fn columns(&self) -> [(&'static str, f64); 12] {
+    fn columns(&self) -> [(&'static str, f64); 13] {
         [
             ("losses/policy", self.policy),
             ("losses/value", self.value),
@@ -151,6 +155,7 @@ impl UpdateMetrics {
             ("losses/clip_frac", self.clip_frac),
             ("losses/byol", self.byol),
             ("losses/grad_norm", self.grad_norm),
+            ("losses/shortcut", self.shortcut),
             ("charts/int_reward_mean", self.int_reward_mean),
             ("charts/int_reward_std", self.int_reward_std),
             ("charts/ext_reward_mean", self.ext_reward_mean),
@@ -203,6 +208,9 @@ struct Progress {
     /// The last update's DINO figures (`context/*`).
     #[serde(default)]
     context_last: ContextMetrics,
+    /// The hindsight shortcut replay buffer (empty unless `shortcut_replay` > 0).
+    #[serde(default)]
+    replay: ShortcutReplay,
 }
 
 /// The learner: online agent (autodiff), EMA target encoder, optimizer, context source.
@@ -299,6 +307,7 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
         latest_success: None,
         rows: Vec::new(),
         context_last: ContextMetrics::default(),
+        replay: ShortcutReplay::new(cfg.shortcut_buffer),
     };
     if opts.resume {
         if let Some((episodes, path, payload)) = run.latest_checkpoint()? {
@@ -366,6 +375,9 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
             *r = noise;
         }
         let steps: usize = records.iter().map(EpisodeRecord::len).sum();
+        if cfg.shortcut_coef > 0.0 && cfg.shortcut_replay > 0 {
+            records.iter().for_each(|r| p.replay.push_episode(r));
+        }
 
         // --- 3. intrinsic reward, total reward, GAE -------------------------------------------
         let target_z = target_embeddings(&learner.target.valid(), &records, &plain);
@@ -403,8 +415,19 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
             let mut last_kl = 0.0;
             for chunk in seqs.chunks(per_mb) {
                 let batch = build_batch(&records, &extra, chunk, cfg.seq_len);
+                let replayed = p
+                    .replay
+                    .sample(cfg.shortcut_replay, &tasks, &mut shuffle_rng);
                 let m;
-                (learner, m) = train_step(learner, &batch, &arch, cfg, &coefs, &device);
+                (learner, m) = train_step(
+                    learner,
+                    &batch,
+                    replayed.as_ref(),
+                    &arch,
+                    cfg,
+                    &coefs,
+                    &device,
+                );
                 last_kl = m.approx_kl;
                 add(&mut sums, &m);
                 minibatches += 1;
@@ -426,6 +449,7 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
             clip_frac: sums.clip_frac / k,
             byol: sums.byol / k,
             grad_norm: sums.grad_norm / k,
+            shortcut: sums.shortcut / k,
             int_reward_mean: int_mean,
             int_reward_std: int_std,
             ext_reward_mean: ext_mean,
@@ -525,10 +549,12 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
     Ok(Some(fin))
 }
 
-/// One minibatch: forward with gradients, PPO + BYOL loss, global-norm clip, AdamW, EMA.
+/// One minibatch: forward with gradients, PPO + BYOL loss (+ the hindsight shortcut loss on
+/// the batch and on `replayed` glimpses, [`crate::shortcut`]), global-norm clip, AdamW, EMA.
 pub fn train_step(
     mut l: Learner,
     b: &crate::rollout::SeqBatch,
+    replayed: Option<&crate::rollout::SeqBatch>,
     arch: &ModelArch,
     cfg: &TrainConfig,
     coefs: &PpoCoefs,
@@ -571,7 +597,34 @@ pub fn train_step(
     let z = Tensor::<3>::from_data(TensorData::new(b.target_z.clone(), [nb, t, f]), device);
     let mask = Tensor::<3>::from_data(TensorData::new(b.wm_mask.clone(), [nb, t, k]), device);
     let byol = byol_loss(normalized_l2(preds, open_loop_targets(z, k)), mask);
-    let loss = ppo.loss.clone() + byol.clone().mul_scalar(cfg.wm_coef);
+    let mut loss = ppo.loss.clone() + byol.clone().mul_scalar(cfg.wm_coef);
+    let mut shortcut = 0.0;
+    if cfg.shortcut_coef > 0.0 {
+        let mut nll = shortcut_nll(out.logits.clone(), b, device);
+        if let Some(r) = replayed {
+            let (o, _) = l.agent.forward(
+                Tensor::<5>::from_data(
+                    TensorData::new(r.obs.clone(), [r.batch, 1, 3, 84, 84]),
+                    device,
+                ),
+                Tensor::<2, Int>::from_data(
+                    TensorData::new(r.prev_actions.clone(), [r.batch, 1]),
+                    device,
+                ),
+                Tensor::<2>::from_data(
+                    TensorData::new(r.episode_start.clone(), [r.batch, 1]),
+                    device,
+                ),
+                l.context.batch_context(r, device),
+                None,
+            );
+            let (s2, n2) = shortcut_nll(o.logits, r, device);
+            nll = (nll.0 + s2, nll.1 + n2);
+        }
+        let ce = nll.0 / nll.1.max(1.0);
+        shortcut = ce.clone().into_scalar::<f32>() as f64;
+        loss = loss + ce.mul_scalar(cfg.shortcut_coef);
+    }
     let mut raw = loss.backward();
     l.context.after_backward(&mut raw, cfg); // CONTEXT HOOK: the oracle embedding's step
     let grads = GradientsParams::from_module(&mut raw, &l.agent);
@@ -592,9 +645,26 @@ pub fn train_step(
         clip_frac: s(ppo.clip_frac),
         byol: s(byol),
         grad_norm: norm as f64,
+        shortcut,
         ..UpdateMetrics::default()
     };
     (l, m)
+}
+
+/// Summed cross-entropy of `logits` `[B, T, 81]` toward `b`'s shortcut labels where labelled,
+/// and the number of labels.
+fn shortcut_nll(
+    logits: Tensor<3>,
+    b: &crate::rollout::SeqBatch,
+    device: &Device,
+) -> (Tensor<1>, f32) {
+    let n = b.batch * b.seq_len;
+    let labels =
+        Tensor::<2, Int>::from_data(TensorData::new(b.shortcut_actions.clone(), [n, 1]), device);
+    let mask = Tensor::<1>::from_data(TensorData::new(b.shortcut_mask.clone(), [n]), device);
+    let logp = burn::tensor::activation::log_softmax(logits.reshape([n, NUM_ACTIONS]), 1);
+    let nll = -(logp.gather(1, labels).reshape([n]) * mask).sum();
+    (nll, b.shortcut_mask.iter().sum())
 }
 
 fn add(sum: &mut UpdateMetrics, m: &UpdateMetrics) {
@@ -605,6 +675,7 @@ fn add(sum: &mut UpdateMetrics, m: &UpdateMetrics) {
     sum.clip_frac += m.clip_frac;
     sum.byol += m.byol;
     sum.grad_norm += m.grad_norm;
+    sum.shortcut += m.shortcut;
 }
 
 fn mean_std(x: &[f32]) -> (f64, f64) {
@@ -1423,6 +1494,7 @@ mod tests {
             latest_success: Some(0.5),
             rows: vec![vec![("episode".into(), 8.0)]],
             context_last: ContextMetrics::default(),
+            replay: ShortcutReplay::new(7),
         };
         let run = RunDir::open(&opts.out, false).unwrap();
         let payload = save_payload(&l, &p).unwrap();
@@ -1431,6 +1503,7 @@ mod tests {
         let (l2, p2) = load_checkpoint(&path, &loaded, &arch, cfg, &device).unwrap();
         assert_eq!(p2.env_rng, p.env_rng);
         assert_eq!(p2.rows, p.rows);
+        assert_eq!(p2.replay, p.replay);
         let outputs = |a: &Agent| {
             let (o, _) = a.valid().forward(
                 obs.clone().inner(),
