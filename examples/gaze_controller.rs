@@ -23,7 +23,7 @@ mod common;
 use cawm::latency::Percentiles;
 use cawm_core::agent::{Agent, AgentError, workspace_len_for};
 use cawm_core::assets::TaskSet;
-use cawm_core::env::{Cell, Episode, MAX_STEPS, NUM_CELLS, Scene, Status};
+use cawm_core::env::{Cell, Episode, MAX_STEPS, NUM_CELLS, OBS_LEN, Scene, Status, foveate};
 use cawm_core::model::{ModelArch, Preset, Variant};
 use cawm_core::rng::Rng;
 use cawm_core::weights::{Precision, Weights};
@@ -172,6 +172,8 @@ fn run(opts: &Options) -> Result<(), String> {
     let period = Duration::from_secs_f64(1.0 / opts.rate_hz);
     let mut rng = Rng::seed(opts.seed);
     let mut decide_rng = Rng::stream(opts.seed, 1);
+    let mut noise_rng = Rng::stream(opts.seed, 2);
+    let mut first = [0u8; OBS_LEN];
     let (mut latency, mut start_lag, mut lateness) = (Vec::new(), Vec::new(), Vec::new());
     let (mut misses, mut ticks, mut successes, mut episodes, mut steps_sum) = (0, 0, 0, 0, 0u64);
     let mut per_task = Vec::new();
@@ -184,9 +186,14 @@ fn run(opts: &Options) -> Result<(), String> {
                 .map_err(|e| e.to_string())?;
             let mut episode = Episode::new(task.target, start);
             let mut cell = start;
-            agent
-                .begin_episode_without_context()
-                .map_err(|e: AgentError| format!("{name}: {e}"))?;
+            // Each variant takes its context from elsewhere (cawm: the first glimpse).
+            foveate(scene, start, &mut first);
+            match arch.variant {
+                Variant::Oracle => agent.begin_episode_for_task(t as u16),
+                Variant::Noise => agent.begin_episode_with_noise(&mut noise_rng),
+                Variant::Byol | Variant::Cawm => agent.begin_episode(&first),
+            }
+            .map_err(|e: AgentError| format!("{name}: {e}"))?;
             while !episode.is_done() {
                 // One tick: it should start at `next - period` and end by `next`.
                 let began = Instant::now();

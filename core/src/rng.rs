@@ -91,6 +91,16 @@ impl Rng {
     pub fn next_f32(&mut self) -> f32 {
         (self.next_u32() >> 8) as f32 * (1.0 / (1u32 << 24) as f32)
     }
+
+    /// A standard normal draw: Box-Muller on two [`Rng::next_f32`] draws, in f64 with `libm`
+    /// (`sqrt(-2 ln u1) cos(2 pi u2)`, `u1` at least 1e-12). The `noise` variant's context:
+    /// the trainer draws it with this very function, so the same stream gives the same noise
+    /// in burn and in the core.
+    pub fn gaussian(&mut self) -> f32 {
+        let u1 = libm::fmax(self.next_f32() as f64, 1e-12);
+        let u2 = self.next_f32() as f64;
+        (libm::sqrt(-2.0 * libm::log(u1)) * libm::cos(2.0 * core::f64::consts::PI * u2)) as f32
+    }
 }
 
 #[cfg(test)]
@@ -133,6 +143,22 @@ mod tests {
         );
         assert_eq!(r.below(0), 0);
         assert_eq!(r.below(1), 0);
+    }
+
+    #[test]
+    fn gaussian_draws_have_zero_mean_and_unit_variance() {
+        let mut r = Rng::seed(11);
+        let n = 20_000;
+        let (mut sum, mut sq) = (0.0f64, 0.0f64);
+        for _ in 0..n {
+            let g = r.gaussian() as f64;
+            sum += g;
+            sq += g * g;
+        }
+        let mean = sum / n as f64;
+        assert!(mean.abs() < 0.03, "{mean}");
+        assert!((sq / n as f64 - mean * mean - 1.0).abs() < 0.05);
+        assert_eq!(Rng::seed(3).gaussian(), Rng::seed(3).gaussian());
     }
 
     #[test]

@@ -14,12 +14,21 @@
 //!   cargo run --release -p cawm-export -- golden --weights runs/tiny-$p.safetensors --out core/tests/golden
 //! done
 //! ```
+//!
+//! and the same for a variant with context (`tiny-cawm-*`: the core infers `c_task` from each
+//! episode's first glimpse), from `--variant cawm --out runs/golden-tiny-cawm`, files
+//! `runs/tiny-cawm-$p.safetensors`.
 
 use std::path::PathBuf;
 
 use cawm_core::agent::{Agent, workspace_len};
 use cawm_core::env::{NUM_ACTIONS, OBS_LEN, Observation};
+use cawm_core::model::Variant;
+use cawm_core::rng::Rng;
 use cawm_core::weights::{Precision, Unsupported, Weights, WeightsError};
+
+/// `cawm_export::golden::GOLDEN_NOISE_SEED` (the core's tests do not depend on the exporter).
+const GOLDEN_NOISE_SEED: u64 = 2026;
 use safetensors::SafeTensors;
 
 fn golden_dir() -> PathBuf {
@@ -27,15 +36,28 @@ fn golden_dir() -> PathBuf {
 }
 
 /// Logits and actions of the core on the golden observations, with a workspace first filled
-/// with `junk`.
-fn run(weights: Weights<'_>, obs: &[u8], starts: &[u8], junk: f32) -> (Vec<f32>, Vec<usize>) {
+/// with `junk`. Episodes start as `cawm_export::golden` documents for each variant (`tasks`:
+/// each decision's task).
+fn run(
+    weights: Weights<'_>,
+    obs: &[u8],
+    starts: &[u8],
+    tasks: &[u16],
+    junk: f32,
+) -> (Vec<f32>, Vec<usize>) {
     let mut ws = vec![junk; workspace_len(weights.arch())];
     let mut agent = Agent::new(weights, &mut ws).unwrap();
     let (mut logits, mut actions) = (Vec::new(), Vec::new());
+    let mut noise = Rng::seed(GOLDEN_NOISE_SEED);
     for (i, &start) in starts.iter().enumerate() {
         let o: &Observation = obs[i * OBS_LEN..(i + 1) * OBS_LEN].try_into().unwrap();
         if start == 1 {
-            agent.begin_episode(o).unwrap();
+            match agent.arch().variant {
+                Variant::Oracle => agent.begin_episode_for_task(tasks[i]),
+                Variant::Noise => agent.begin_episode_with_noise(&mut noise),
+                Variant::Byol | Variant::Cawm => agent.begin_episode(o),
+            }
+            .unwrap();
         }
         actions.push(agent.decide(o).unwrap().index());
         let mut l = [0.0f32; NUM_ACTIONS];
@@ -61,6 +83,7 @@ fn golden_vectors_are_reproduced() {
         .collect();
     files.sort();
     let mut checked = Vec::new();
+    let mut checked_variants = Vec::new();
     for path in &files {
         let bytes = std::fs::read(path).unwrap();
         let golden = SafeTensors::deserialize(&bytes).unwrap();
@@ -90,8 +113,17 @@ fn golden_vectors_are_reproduced() {
             .map(|b| i32::from_le_bytes(b.try_into().unwrap()) as usize)
             .collect();
         assert_eq!(obs.len(), starts.len() * OBS_LEN);
-        let (logits, actions) = run(weights, obs, starts, 0.0);
-        let (again, _) = run(weights, obs, starts, 1e30);
+        // Older golden sets have no `task` tensor (byol only: it is not read).
+        let tasks: Vec<u16> = match golden.tensor("task") {
+            Ok(t) => t
+                .data()
+                .chunks_exact(4)
+                .map(|b| i32::from_le_bytes(b.try_into().unwrap()) as u16)
+                .collect(),
+            Err(_) => vec![0; starts.len()],
+        };
+        let (logits, actions) = run(weights, obs, starts, &tasks, 0.0);
+        let (again, _) = run(weights, obs, starts, &tasks, 1e30);
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(
             bits(&logits),
@@ -125,10 +157,16 @@ fn golden_vectors_are_reproduced() {
             );
         }
         checked.push(meta["precision"].clone());
+        checked_variants.push(weights.arch().variant.name().to_string());
     }
     assert!(
         checked.iter().any(|p| p == "f32"),
         "no f32 golden vectors checked in {}: {files:?}",
+        golden_dir().display()
+    );
+    assert!(
+        checked_variants.iter().any(|v| v == "cawm"),
+        "no golden vectors of a variant with context (cawm) in {}",
         golden_dir().display()
     );
 }

@@ -182,7 +182,9 @@ fn context_variants_need_a_context_and_paper_is_unsupported() {
     assert_eq!(agent.decide(&obs), Err(AgentError::ContextMissing));
     assert_eq!(
         agent.begin_episode(&obs),
-        Err(AgentError::Unsupported(Unsupported::ContextInference))
+        Err(AgentError::EpisodeStart {
+            variant: Variant::Oracle
+        })
     );
     assert_eq!(
         agent.begin_episode_with_context(&[0.0; 3]),

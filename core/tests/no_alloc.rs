@@ -1,6 +1,7 @@
 //! Zero allocations: a counting global allocator (this test binary's own) shows that loading a
 //! weight file and every kind of decision (`decide`, `decide_sampled`, `step`, `step_sampled`,
-//! episode starts) allocate nothing, for every preset the core runs and every precision.
+//! episode starts, context inference included) allocate nothing, for every preset the core runs,
+//! every precision and every variant.
 //!
 //! To cover another precision, add its files to [`cases`]: the checks are shared.
 
@@ -67,11 +68,17 @@ type Decide<'a> = dyn FnMut(&mut Agent<'_, '_>, &mut Cell) + 'a;
 fn cases() -> Vec<(ModelArch, Precision, Vec<u8>)> {
     let mut out = Vec::new();
     for preset in [Preset::Tiny, Preset::Small] {
-        let arch = ModelArch::new(preset, Variant::Byol);
-        for precision in [Precision::F32, Precision::F16] {
-            out.push((arch, precision, common::valid_file(&arch, precision, 1)));
+        for variant in Variant::ALL {
+            // Every variant on tiny; small's byol and cawm (the context encoder's regions).
+            if preset == Preset::Small && !matches!(variant, Variant::Byol | Variant::Cawm) {
+                continue;
+            }
+            let arch = ModelArch::new(preset, variant);
+            for precision in [Precision::F32, Precision::F16] {
+                out.push((arch, precision, common::valid_file(&arch, precision, 1)));
+            }
+            out.push((arch, Precision::Q8, common::q8::q8_file(&arch, 1)));
         }
-        out.push((arch, Precision::Q8, common::q8::q8_file(&arch, 1)));
     }
     out
 }
@@ -84,7 +91,7 @@ fn loading_and_every_kind_of_decision_allocate_nothing() {
     let scene = Scene::new(&scene_px).unwrap();
     let obs = [90u8; OBS_LEN];
     for (arch, precision, file) in cases() {
-        let case = format!("{} {}", arch.preset, precision.name());
+        let case = format!("{} {} {}", arch.preset, arch.variant, precision.name());
         let mut ws = vec![0.0f32; workspace_len_for(&arch, precision)];
         let (weights, n) = counted(|| Weights::from_bytes(&file).unwrap());
         assert_eq!(n, 0, "{case}: allocations while loading");
@@ -92,7 +99,12 @@ fn loading_and_every_kind_of_decision_allocate_nothing() {
         let mut rng = Rng::seed(3);
         let mut cell = Cell::new(10, 10).unwrap();
         let ((), n) = counted(|| {
-            agent.begin_episode(&obs).unwrap();
+            match arch.variant {
+                Variant::Oracle => agent.begin_episode_for_task(3),
+                Variant::Noise => agent.begin_episode_with_noise(&mut rng),
+                Variant::Byol | Variant::Cawm => agent.begin_episode(&obs),
+            }
+            .unwrap();
         });
         assert_eq!(n, 0, "{case}: allocations in begin_episode");
         // Each kind of decision alone, 25 times (an episode's worth).

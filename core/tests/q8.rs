@@ -390,7 +390,12 @@ fn q8_context_variant_quantizes_the_given_context() {
     let mut agent = Agent::new(Weights::from_bytes(&file).unwrap(), &mut ws).unwrap();
     let obs = [100u8; OBS_LEN];
     assert!(agent.decide(&obs).is_err());
-    let context: Vec<f32> = (0..32).map(|i| (i as f32 * 0.37).sin()).collect();
+    // A context in the range q8 was calibrated for (the oracle's table is: row 5's values).
+    let table = &entries
+        .iter()
+        .find(|e| e.name == "context.oracle.w")
+        .unwrap();
+    let context = table.values[5 * 32..6 * 32].to_vec();
     agent.begin_episode_with_context(&context).unwrap();
     let a = agent.decide(&obs).unwrap();
     let f32_file = write(&entries, &metadata(&arch, Precision::F32));
@@ -398,4 +403,11 @@ fn q8_context_variant_quantizes_the_given_context() {
     let mut reference = Agent::new(Weights::from_bytes(&f32_file).unwrap(), &mut ws32).unwrap();
     reference.begin_episode_with_context(&context).unwrap();
     assert_eq!(reference.decide(&obs).unwrap(), a);
+    let mut q = [0.0f32; 81];
+    agent.logits_f32_into(&mut q);
+    let err = max_rel_err(&q, reference.logits());
+    assert!(err < 0.01, "q8 logits off by {err}");
+    // The same through the task's own start.
+    agent.begin_episode_for_task(5).unwrap();
+    assert_eq!(agent.decide(&obs).unwrap(), a);
 }

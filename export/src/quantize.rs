@@ -6,7 +6,9 @@
 //!   1. check the decision tensors (names and shapes of ModelArch::for_each_tensor, finite)
 //!   2. calibrate: run the float encoder on every calibration observation and take, per
 //!      activation, its largest value: conv outputs (u8 scales s_1..), the fc output (s_fc),
-//!      and the LSTM input x = [z, e(a)] (s_x, which also covers the embedding table)
+//!      and the LSTM input x = [z, e(a), c_task] (s_x, which also covers the embedding table
+//!      and the context: `cawm`'s context convolutions run on the same observations, any of
+//!      which could be an o_0; the oracle's table; NOISE_BOUND for `noise`)
 //!   3. quantize: i8 weights with per-row scales, i32 biases in the accumulator's scale,
 //!      fixed-point multipliers (Requant::from_real), the integer layer norm's G, B, E
 //!   4. return the tensors in cawm_core::weights::q8::for_each_q8_tensor order
@@ -36,7 +38,7 @@ use std::collections::BTreeMap;
 use std::fmt;
 
 use cawm_core::env::OBS_LEN;
-use cawm_core::model::{ConvLayer, EncoderArch, LAYER_NORM_EPS, ModelArch};
+use cawm_core::model::{ConvLayer, EncoderArch, LAYER_NORM_EPS, ModelArch, Variant};
 use cawm_core::weights::DType;
 use cawm_core::weights::q8::{
     FC_OUT_MAX, GATE_FRAC_BITS, LOGIT_FRAC_BITS, NORM_FRAC_BITS, Q8TensorSpec, Requant,
@@ -47,6 +49,10 @@ use cawm_core::weights::q8::{
 /// (larger values saturate): slightly below the maximum, so that one outlier does not coarsen
 /// every other value's step.
 pub const CALIBRATION_QUANTILE: f64 = 0.9999;
+
+/// The largest `noise` context value the LSTM input's scale covers (standard normal draws
+/// beyond it, 6 in 100 000, saturate).
+pub const NOISE_BOUND: f64 = 4.0;
 
 /// The `q` quantile of `v` (sorted in place; 0 when empty).
 fn quantile(v: &mut [f32], q: f64) -> f64 {
@@ -134,6 +140,9 @@ pub struct Scales {
     pub fc: f64,
     /// The LSTM input `x`, `-127..=127`.
     pub x: f64,
+    /// `cawm`: input scale of each context convolution (`1/255` for the first), then the
+    /// scale of the last one's output (empty for other variants).
+    pub context_in: Vec<f64>,
 }
 
 /// The q8 tensors for `arch` from its f32 `tensors` (name, shape, row-major values in the
@@ -163,6 +172,8 @@ pub fn calibrate<'a>(
 struct Float<'a> {
     arch: ModelArch,
     convs: Vec<ConvLayer>,
+    /// The context convolutions (`cawm`; empty otherwise).
+    ctx_convs: Vec<ConvLayer>,
     t: BTreeMap<&'a str, &'a [f32]>,
 }
 
@@ -212,6 +223,9 @@ impl<'a> Float<'a> {
             None => Ok(Float {
                 arch: *arch,
                 convs: convs.layers().to_vec(),
+                ctx_convs: arch
+                    .context_convs()
+                    .map_or(Vec::new(), |c| c.layers().to_vec()),
                 t,
             }),
         }
@@ -226,14 +240,7 @@ impl<'a> Float<'a> {
     /// values to `samples[i]`, writes z.
     fn encode(&self, obs: &[u8], samples: &mut [Vec<f32>], z: &mut Vec<f32>) {
         let size = self.arch.obs_size;
-        let mut x = vec![0.0f32; OBS_LEN];
-        for y in 0..size {
-            for xx in 0..size {
-                for c in 0..3 {
-                    x[(c * size + y) * size + xx] = obs[(y * size + xx) * 3 + c] as f32 / 255.0;
-                }
-            }
-        }
+        let mut x = chw(obs, size);
         let mut side = size;
         for (i, l) in self.convs.iter().enumerate() {
             let w = self.get(&format!("encoder.conv{i}.w"));
@@ -259,6 +266,30 @@ impl<'a> Float<'a> {
         );
     }
 
+    /// `cawm`: the float context encoder on one observation (the core's docs): appends each
+    /// context convolution's outputs to `samples[i]`, returns `c_task`.
+    fn context(&self, obs: &[u8], samples: &mut [Vec<f32>]) -> Vec<f32> {
+        let mut x = chw(obs, self.arch.obs_size);
+        let mut side = self.arch.obs_size;
+        for (i, l) in self.ctx_convs.iter().enumerate() {
+            let w = self.get(&format!("context.encoder.conv{i}.w"));
+            let b = self.get(&format!("context.encoder.conv{i}.b"));
+            x = conv_relu(l, &x, side, w, b);
+            side = l.out_size(side);
+            samples[i].extend_from_slice(&x);
+        }
+        let n = (side * side).max(1);
+        let pooled: Vec<f64> = x
+            .chunks(n)
+            .map(|p| p.iter().map(|&v| v as f64).sum::<f64>() / n as f64)
+            .collect();
+        let d = pooled.len().max(1) as f64;
+        let mean = pooled.iter().sum::<f64>() / d;
+        let var = pooled.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / d;
+        let inv = 1.0 / (var + LAYER_NORM_EPS as f64).sqrt();
+        pooled.iter().map(|v| ((v - mean) * inv) as f32).collect()
+    }
+
     fn calibrate(&self, calibration: &[u8]) -> Result<Scales, QuantizeError> {
         if calibration.is_empty() || !calibration.len().is_multiple_of(OBS_LEN) {
             return Err(QuantizeError::Calibration(format!(
@@ -269,9 +300,15 @@ impl<'a> Float<'a> {
         let k = self.convs.len();
         let mut samples: Vec<Vec<f32>> = vec![Vec::new(); k + 2];
         let mut z = Vec::new();
+        let kc = self.ctx_convs.len();
+        let mut ctx_samples: Vec<Vec<f32>> = vec![Vec::new(); kc];
         for obs in calibration.chunks_exact(OBS_LEN) {
             self.encode(obs, &mut samples, &mut z);
             samples[k + 1].extend(z.iter().map(|v| v.abs()));
+            if kc > 0 {
+                let c = self.context(obs, &mut ctx_samples);
+                samples[k + 1].extend(c.iter().map(|v| v.abs()));
+            }
         }
         let maxima: Vec<f64> = samples
             .iter_mut()
@@ -280,13 +317,31 @@ impl<'a> Float<'a> {
         let mut x_max = maxima[k + 1];
         let embed = self.get("wm.action_embed.w");
         x_max = embed.iter().fold(x_max, |m, &v| m.max(v.abs() as f64));
+        match self.arch.variant {
+            Variant::Oracle => {
+                let table = self.get("context.oracle.w");
+                x_max = table.iter().fold(x_max, |m, &v| m.max(v.abs() as f64));
+            }
+            Variant::Noise => x_max = x_max.max(NOISE_BOUND),
+            Variant::Cawm | Variant::Byol => {}
+        }
         let positive = |m: f64, steps: f64| if m > 0.0 { m / steps } else { 1.0 };
         let mut conv_in = vec![1.0 / 255.0];
         conv_in.extend(maxima[..k].iter().map(|&m| positive(m, 255.0)));
+        let mut context_in = Vec::new();
+        if kc > 0 {
+            context_in.push(1.0 / 255.0);
+            context_in.extend(
+                ctx_samples
+                    .iter_mut()
+                    .map(|s| positive(quantile(s, CALIBRATION_QUANTILE), 255.0)),
+            );
+        }
         Ok(Scales {
             conv_in,
             fc: positive(maxima[k], FC_OUT_MAX as f64),
             x: positive(x_max, 127.0),
+            context_in,
         })
     }
 
@@ -323,6 +378,7 @@ impl<'a> Float<'a> {
             "encoder.norm.eps".into(),
             (DType::I64, e.to_le_bytes().to_vec()),
         );
+        self.quantize_context(&mut out, s)?;
         // Action embedding, in the LSTM input's scale.
         let embed: Vec<i8> = self
             .get("wm.action_embed.w")
@@ -391,6 +447,71 @@ impl<'a> Float<'a> {
             None => Ok(tensors),
         }
     }
+}
+
+impl Float<'_> {
+    /// The context source's q8 tensors: `cawm`'s convolutions and the integer norm's `G`, `B`,
+    /// `E` (pooled sums of the last convolution's `N` outputs, scale `c_L / N`), or the
+    /// oracle's table in the LSTM input's scale.
+    fn quantize_context(
+        &self,
+        out: &mut BTreeMap<String, (DType, Vec<u8>)>,
+        s: &Scales,
+    ) -> Result<(), QuantizeError> {
+        let d = self.arch.context_dim;
+        match self.arch.variant {
+            Variant::Cawm => {
+                let kc = self.ctx_convs.len();
+                for i in 0..kc {
+                    let base = format!("context.encoder.conv{i}");
+                    layer(out, &base, self, s.context_in[i], s.context_in[i + 1])?;
+                }
+                let mut side = self.arch.obs_size;
+                for l in &self.ctx_convs {
+                    side = l.out_size(side);
+                }
+                let n = (side * side) as f64;
+                let g = to_i32(
+                    (1u64 << NORM_FRAC_BITS) as f64 / s.x,
+                    "context.norm.w",
+                    "layer-norm factor",
+                )?;
+                out.insert("context.norm.w".into(), (DType::I32, le_i32(&vec![g; d])));
+                out.insert("context.norm.b".into(), (DType::I32, le_i32(&vec![0; d])));
+                let unit = s.context_in[kc] / n;
+                let e = ((d * d) as f64 * LAYER_NORM_EPS as f64 / (unit * unit))
+                    .round()
+                    .min((1u64 << 62) as f64) as i64;
+                out.insert(
+                    "context.norm.eps".into(),
+                    (DType::I64, e.to_le_bytes().to_vec()),
+                );
+            }
+            Variant::Oracle => {
+                let table: Vec<i8> = self
+                    .get("context.oracle.w")
+                    .iter()
+                    .map(|&v| (v as f64 / s.x).round().clamp(-127.0, 127.0) as i8)
+                    .collect();
+                out.insert("context.oracle.w".into(), (DType::I8, le_i8(&table)));
+            }
+            Variant::Byol | Variant::Noise => {}
+        }
+        Ok(())
+    }
+}
+
+/// An HWC `u8` observation as CHW f32 planes in `[0, 1]`.
+fn chw(obs: &[u8], size: usize) -> Vec<f32> {
+    let mut x = vec![0.0f32; OBS_LEN];
+    for y in 0..size {
+        for xx in 0..size {
+            for c in 0..3 {
+                x[(c * size + y) * size + xx] = obs[(y * size + xx) * 3 + c] as f32 / 255.0;
+            }
+        }
+    }
+    x
 }
 
 /// `base.w` (I8, per-row scales), `base.b` (I32, scale `s_in * s_w[o]`), `base.requant`

@@ -1,15 +1,20 @@
 //! The burn agent's evaluation trajectories, recorded step by step.
 //!
 //! The trainer's protocol ([`cawm_trainer::evaluate::evaluate`]): every task from its fixed,
-//! seeded start cells ([`eval_starts`]), all episodes in one batch, here with argmax actions.
+//! seeded start cells ([`eval_starts`]), all episodes in one batch, here with argmax actions,
+//! and `c_task` of each episode from the run's context source as the trainer's evaluation
+//! computes it (`noise` from the stream of [`NOISE_SEED_SALT`]); each episode's context is kept.
 //! Each step's logits and action are kept; observations are not (a `small` evaluation would
 //! hold half a GiB of them): they are the glimpses at the cells the actions lead to, and
 //! [`RecordedEpisode::replay`] regenerates them exactly.
 
+use burn::tensor::Device;
 use cawm_core::env::{Action, Cell, Episode, NUM_ACTIONS, OBS_LEN, Task, TaskId, foveate};
 use cawm_core::model::START_TOKEN;
+use cawm_core::rng::Rng;
+use cawm_trainer::context::InferenceContext;
 use cawm_trainer::evaluate::{EvalReport, Policy, eval_starts, evaluate};
-use cawm_trainer::nn::LstmState;
+use cawm_trainer::nn::{Agent, LstmState};
 use cawm_trainer::rollout::{RolloutModel, argmax, step_batch};
 
 use crate::{ExportError, Trained};
@@ -25,6 +30,8 @@ pub struct RecordedEpisode {
     pub actions: Vec<u32>,
     /// The logits of every step, `NUM_ACTIONS` per step.
     pub logits: Vec<f32>,
+    /// The `c_task` burn used (`context_dim` values; empty for `byol`).
+    pub context: Vec<f32>,
 }
 
 impl RecordedEpisode {
@@ -73,6 +80,10 @@ impl Recording {
     }
 }
 
+/// Mixed into the evaluation seed for the `noise` variant's draws (as the trainer's evaluation
+/// does with its own salt: the draws differ from the run's, the distribution is the same).
+pub const NOISE_SEED_SALT: u64 = 0x0015e;
+
 /// Record the argmax evaluation of `trained` on `ids` (`starts_per_task` each, start cells of
 /// `seed`).
 pub fn record(
@@ -82,7 +93,6 @@ pub fn record(
     starts_per_task: usize,
     seed: u64,
 ) -> Result<Recording, ExportError> {
-    trained.check_runnable()?;
     if let Some(&bad) = ids.iter().find(|&&id| id as usize >= tasks.len()) {
         return Err(ExportError::Usage(format!(
             "task {bad}: the manifest has tasks 0..{}",
@@ -98,15 +108,16 @@ pub fn record(
                 start,
                 actions: Vec::new(),
                 logits: Vec::new(),
+                context: Vec::new(),
             });
         }
     }
     let mut recorder = Recorder {
-        model: RolloutModel {
-            agent: &trained.agent,
-            device: &device,
-            context: None,
-        },
+        agent: &trained.agent,
+        device: &device,
+        source: &trained.context,
+        noise: Rng::stream(seed ^ NOISE_SEED_SALT, 0),
+        context: None,
         episodes,
         state: None,
         prev: Vec::new(),
@@ -121,7 +132,12 @@ pub fn record(
 
 /// The trainer's evaluation policy with argmax actions, keeping every step's logits.
 struct Recorder<'a> {
-    model: RolloutModel<'a>,
+    agent: &'a Agent,
+    device: &'a Device,
+    source: &'a InferenceContext,
+    noise: Rng,
+    /// `c_task` of every slot, `[n, context_dim]`, or `None` (`byol`).
+    context: Option<Vec<f32>>,
     episodes: Vec<RecordedEpisode>,
     state: Option<LstmState>,
     prev: Vec<i64>,
@@ -133,14 +149,28 @@ impl Policy for Recorder<'_> {
         let n = obs.len() / OBS_LEN;
         assert_eq!(n, self.episodes.len(), "one slot per recorded episode");
         debug_assert!(self.episodes.iter().zip(tasks).all(|(e, &t)| e.task == t));
+        self.context = self
+            .source
+            .contexts(obs, tasks, &mut self.noise, self.device);
+        if let Some(c) = &self.context {
+            let d = c.len() / n.max(1);
+            for (e, row) in self.episodes.iter_mut().zip(c.chunks(d.max(1))) {
+                e.context = row.to_vec();
+            }
+        }
         self.state = None;
         self.prev = vec![START_TOKEN as i64; n];
         self.start = vec![1.0; n];
     }
 
     fn act(&mut self, obs: &[u8], active: &[bool], actions: &mut [u32]) {
+        let model = RolloutModel {
+            agent: self.agent,
+            device: self.device,
+            context: self.context.as_deref(),
+        };
         let (logits, _, state) =
-            step_batch(&self.model, obs, &self.prev, &self.start, self.state.take())
+            step_batch(&model, obs, &self.prev, &self.start, self.state.take())
                 .expect("evaluation buffers hold whole observations");
         self.state = Some(state);
         self.start.fill(0.0);

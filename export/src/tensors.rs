@@ -12,15 +12,20 @@
 //! | `encoder.norm.w`, `.b` | `LayerNorm::gamma`, `beta` | none |
 //! | `wm.action_embed.w` `[82, e]` | `ActionEmbedding::weight` | none |
 //! | ResNet `encoder.stem`, `encoder.layer{l}.{j}.{conv1,conv2,down}` | `ConvBn` | BatchNorm folded ([`crate::fold`]) |
+//! | `context.encoder.conv{i}` (`cawm`) | `PooledConvEncoder::conv[i]` of the network that gives `c_task` (teacher or student) | none (no BatchNorm) |
+//! | `context.encoder.stem`, `.layer{l}.{j}.*` (`cawm`, `paper`) | its ResNet-18's `ConvBn` | BatchNorm folded, as the encoder's |
+//! | `context.oracle.w` `[256, d]` (`oracle`) | `OracleEmbedding::table` | none |
 //!
 //! A missing bias is written as zeros (the file always has one).
 
 use burn::module::Param;
 use burn::nn::conv::Conv2d;
-use burn::nn::{LayerNorm, Linear};
+use burn::nn::{Embedding, LayerNorm, Linear};
 use burn::tensor::Tensor;
 use cawm_core::model::{ModelArch, TensorSpec};
-use cawm_trainer::nn::{ActionEmbedding, Agent, ConvBn, Encoder, FusedLstm, PolicyHeads};
+use cawm_trainer::context::InferenceContext;
+use cawm_trainer::nn::context::ContextEncoder;
+use cawm_trainer::nn::{ActionEmbedding, Agent, ConvBn, Encoder, FusedLstm, PolicyHeads, ResNet18};
 use cawm_trainer::rollout::to_vec;
 
 use crate::ExportError;
@@ -37,10 +42,21 @@ pub struct NamedTensor {
     pub values: Vec<f32>,
 }
 
-/// Every tensor of `arch`'s weight file, in file order, taken from `agent`. Errors name the
-/// tensor: a parameter the agent lacks, a shape other than the architecture's (a checkpoint of
-/// another preset), a non-finite value.
+/// Every tensor of `arch`'s weight file, in file order, taken from `agent`, for a variant
+/// without context tensors (`byol`, `noise`; see [`agent_tensors_with_context`]). Errors name
+/// the tensor: a parameter the agent lacks, a shape other than the architecture's (a
+/// checkpoint of another preset), a non-finite value.
 pub fn agent_tensors(agent: &Agent, arch: &ModelArch) -> Result<Vec<NamedTensor>, ExportError> {
+    agent_tensors_with_context(agent, &InferenceContext::None, arch)
+}
+
+/// [`agent_tensors`] with the `context.*` tensors taken from the run's context source
+/// `context` (`Trained::context`).
+pub fn agent_tensors_with_context(
+    agent: &Agent,
+    context: &InferenceContext,
+    arch: &ModelArch,
+) -> Result<Vec<NamedTensor>, ExportError> {
     let mut specs: Vec<TensorSpec> = Vec::new();
     arch.for_each_tensor(|s| specs.push(*s));
     specs
@@ -51,7 +67,7 @@ pub fn agent_tensors(agent: &Agent, arch: &ModelArch) -> Result<Vec<NamedTensor>
                 name: name.to_string(),
                 reason,
             };
-            let (shape, values) = lookup(agent, name).ok_or_else(|| {
+            let (shape, values) = lookup(agent, context, name).ok_or_else(|| {
                 err(format!(
                     "the {} agent has no such parameter (a checkpoint of another architecture?)",
                     arch.preset
@@ -86,12 +102,17 @@ enum Layer<'a> {
     Actor(&'a PolicyHeads),
     Embed(&'a ActionEmbedding),
     Norm(&'a LayerNorm),
+    Table(&'a Embedding),
 }
 
 /// The tensor `name` (`layer.param`) of `agent`, in the file's layout.
-fn lookup(agent: &Agent, name: &str) -> Option<(Vec<usize>, Vec<f32>)> {
+fn lookup(agent: &Agent, context: &InferenceContext, name: &str) -> Option<(Vec<usize>, Vec<f32>)> {
     let (path, param) = name.rsplit_once('.')?;
-    match (layer(agent, path)?, param) {
+    let layer = match path.strip_prefix("context.") {
+        Some(path) => context_layer(context, path)?,
+        None => layer(agent, path)?,
+    };
+    match (layer, param) {
         (Layer::Linear(l), "w") => Some(transposed(l.weight.val())),
         (Layer::Linear(l), "b") => Some(bias(&l.bias, l.weight.val().dims()[1])),
         (Layer::Conv(c), "w") => Some(plain(c.weight.val())),
@@ -130,6 +151,7 @@ fn lookup(agent: &Agent, name: &str) -> Option<(Vec<usize>, Vec<f32>)> {
         (Layer::Embed(e), "w") => Some(plain(e.weight.val())),
         (Layer::Norm(n), "w") => Some(plain(n.gamma.val())),
         (Layer::Norm(n), "b") => Some(bias(&n.beta, n.gamma.val().dims()[0])),
+        (Layer::Table(t), "w") => Some(plain(t.weight.val())),
         _ => None,
     }
 }
@@ -161,23 +183,47 @@ fn encoder_layer<'a>(encoder: &'a Encoder, path: &str) -> Option<Layer<'a>> {
                 e.conv.get(i).map(Layer::Conv)
             }
         },
-        Encoder::ResNet18(r) => {
-            if path == "stem" {
-                return Some(Layer::ConvBn(&r.stem));
-            }
-            let mut parts = path.split('.');
-            let stage: usize = parts.next()?.strip_prefix("layer")?.parse().ok()?;
-            let block: usize = parts.next()?.parse().ok()?;
-            let b = r.layers.get(stage.checked_sub(1)?)?.get(block)?;
-            let conv = match parts.next()? {
-                "conv1" => &b.conv1,
-                "conv2" => &b.conv2,
-                "down" => b.down.as_ref()?,
-                _ => return None,
-            };
-            parts.next().is_none().then_some(Layer::ConvBn(conv))
-        }
+        Encoder::ResNet18(r) => resnet_layer(r, path),
     }
+}
+
+/// `encoder.conv{i}` of the pooled context encoder or the ResNet-18 layers (`cawm`), `oracle.`
+/// of the oracle's table: `path` after `context.`.
+fn context_layer<'a>(context: &'a InferenceContext, path: &str) -> Option<Layer<'a>> {
+    match context {
+        InferenceContext::Dino { student, teacher } => {
+            // The network whose pooled feature is c_task in the run's rollouts.
+            let net = student.as_ref().unwrap_or(teacher);
+            let path = path.strip_prefix("encoder.")?;
+            match &net.encoder {
+                ContextEncoder::PooledConv(e) => {
+                    let i: usize = path.strip_prefix("conv")?.parse().ok()?;
+                    e.conv.get(i).map(Layer::Conv)
+                }
+                ContextEncoder::ResNet18(r) => resnet_layer(r, path),
+            }
+        }
+        InferenceContext::Oracle(embed) => (path == "oracle").then_some(Layer::Table(&embed.table)),
+        InferenceContext::None | InferenceContext::Noise(_) => None,
+    }
+}
+
+/// `stem`, `layer{l}.{j}.{conv1,conv2,down}` of a ResNet-18 (`l` from 1).
+fn resnet_layer<'a>(r: &'a ResNet18, path: &str) -> Option<Layer<'a>> {
+    if path == "stem" {
+        return Some(Layer::ConvBn(&r.stem));
+    }
+    let mut parts = path.split('.');
+    let stage: usize = parts.next()?.strip_prefix("layer")?.parse().ok()?;
+    let block: usize = parts.next()?.parse().ok()?;
+    let b = r.layers.get(stage.checked_sub(1)?)?.get(block)?;
+    let conv = match parts.next()? {
+        "conv1" => &b.conv1,
+        "conv2" => &b.conv2,
+        "down" => b.down.as_ref()?,
+        _ => return None,
+    };
+    parts.next().is_none().then_some(Layer::ConvBn(conv))
 }
 
 fn plain<const D: usize>(t: Tensor<D>) -> (Vec<usize>, Vec<f32>) {

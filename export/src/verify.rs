@@ -9,6 +9,10 @@
 //!    the two networks on the same history). Per step: the logit error relative to the
 //!    logits' scale,
 //!    `max_i |core_i - burn_i| / max(1, max_i |burn_i|)`, and whether the argmax agrees.
+//!    Each episode starts as its variant does in the core ([`begin`]): `cawm` infers `c_task`
+//!    from `o_0` with the exported context encoder, `oracle` reads its task's row; `noise` is
+//!    fed burn's own draws (the core's are as random, but other numbers: parity needs the same
+//!    noise, so the check gives it with `begin_episode_with_context`).
 //! 3. The core then runs the same episodes closed loop on its own actions ([`Agent::step`]):
 //!    success rate and mean steps-to-target (failures count 25), beside burn's, and the wall
 //!    time of each decision (p50, p99, max; one thread, on whatever else the machine runs).
@@ -23,9 +27,9 @@ use std::time::Instant;
 
 use cawm_core::agent::{Agent, AgentError, workspace_len};
 use cawm_core::env::reference::Score;
-use cawm_core::env::{Action, Episode, NUM_ACTIONS, OBS_LEN, Task, TaskId, foveate};
+use cawm_core::env::{Action, Episode, NUM_ACTIONS, OBS_LEN, Observation, Task, TaskId, foveate};
+use cawm_core::model::Variant;
 use cawm_core::weights::{Precision, Weights};
-use cawm_trainer::evaluate::eval_starts;
 use serde::Serialize;
 
 use crate::record::{Recording, record};
@@ -136,8 +140,8 @@ pub fn verify(
         };
         let weights = Weights::from_bytes(&bytes).map_err(|e| core_err(e.to_string()))?;
         let parity = compare(weights, tasks, &rec).map_err(|e| core_err(e.to_string()))?;
-        let (closed, mut micros) = closed_loop(weights, tasks, &ids, starts_per_task, seed)
-            .map_err(|e| core_err(e.to_string()))?;
+        let (closed, mut micros) =
+            closed_loop(weights, tasks, &rec).map_err(|e| core_err(e.to_string()))?;
         micros.sort_by(f64::total_cmp);
         let core_success = total(&closed).success_rate();
         if precision == Precision::F32 {
@@ -148,7 +152,7 @@ pub fn verify(
                 let w = crate::weights::encode(trained, Precision::F32, manifest)?;
                 let w = Weights::from_bytes(&w).map_err(|e| core_err(e.to_string()))?;
                 let s = total(
-                    &closed_loop(w, tasks, &ids, starts_per_task, seed)
+                    &closed_loop(w, tasks, &rec)
                         .map_err(|e| core_err(e.to_string()))?
                         .0,
                 )
@@ -262,7 +266,7 @@ fn compare(
                 return;
             }
             let decided = if t == 0 {
-                agent.begin_episode(obs).and_then(|()| agent.decide(obs))
+                begin(&mut agent, obs, e.task, &e.context).and_then(|()| agent.decide(obs))
             } else {
                 agent.decide(obs)
             };
@@ -307,37 +311,55 @@ fn percentile(v: &[f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
-/// The core's own closed-loop evaluation: one [`Score`] per task of `ids`, and the wall time
-/// of every decision in microseconds.
+/// Start `agent`'s episode of task `task` as its variant does ([`Agent::begin_episode`] on
+/// the first glimpse for `byol` and `cawm`, the task's row for `oracle`), except that `noise`
+/// gets `burn_context`, burn's draws for the same episode.
+pub fn begin(
+    agent: &mut Agent<'_, '_>,
+    first_obs: &Observation,
+    task: TaskId,
+    burn_context: &[f32],
+) -> Result<(), AgentError> {
+    match agent.arch().variant {
+        Variant::Oracle => agent.begin_episode_for_task(task),
+        Variant::Noise => agent.begin_episode_with_context(burn_context),
+        Variant::Byol | Variant::Cawm => agent.begin_episode(first_obs),
+    }
+}
+
+/// The core's own closed-loop evaluation of the recorded episodes (same tasks and start
+/// cells, its own actions): one [`Score`] per task, in order, and the wall time of every
+/// decision in microseconds.
 fn closed_loop(
     weights: Weights<'_>,
     tasks: &[Task<'_>],
-    ids: &[TaskId],
-    starts_per_task: usize,
-    seed: u64,
+    rec: &Recording,
 ) -> Result<(Vec<Score>, Vec<f64>), AgentError> {
     let mut ws = vec![0.0f32; workspace_len(weights.arch())];
     let mut agent = Agent::new(weights, &mut ws)?;
     let mut obs = [0u8; OBS_LEN];
-    let mut scores = Vec::with_capacity(ids.len());
+    let mut scores: Vec<Score> = Vec::new();
     let mut micros = Vec::new();
-    for &id in ids {
-        let task = &tasks[id as usize];
-        let mut score = Score::default();
-        for start in eval_starts(seed, id, starts_per_task) {
-            let mut episode = Episode::new(task.target, start);
-            foveate(&task.scene, start, &mut obs);
-            agent.begin_episode(&obs)?;
-            while !episode.is_done() {
-                let t0 = Instant::now();
-                let a = agent.step(&task.scene, episode.cell())?;
-                micros.push(t0.elapsed().as_secs_f64() * 1e6);
-                // The episode is running, so the step cannot fail.
-                let _ = episode.step(a);
-            }
+    let mut last_task = None;
+    for e in &rec.episodes {
+        if last_task != Some(e.task) {
+            scores.push(Score::default());
+            last_task = Some(e.task);
+        }
+        let task = &tasks[e.task as usize];
+        let mut episode = Episode::new(task.target, e.start);
+        foveate(&task.scene, e.start, &mut obs);
+        begin(&mut agent, &obs, e.task, &e.context)?;
+        while !episode.is_done() {
+            let t0 = Instant::now();
+            let a = agent.step(&task.scene, episode.cell())?;
+            micros.push(t0.elapsed().as_secs_f64() * 1e6);
+            // The episode is running, so the step cannot fail.
+            let _ = episode.step(a);
+        }
+        if let Some(score) = scores.last_mut() {
             score.record(&episode);
         }
-        scores.push(score);
     }
     Ok((scores, micros))
 }

@@ -5,7 +5,7 @@ use std::path::Path;
 use cawm_core::weights::{Precision, Weights, for_each_metadata};
 
 use crate::file::{StoredTensor, encode as encode_file};
-use crate::tensors::agent_tensors;
+use crate::tensors::agent_tensors_with_context;
 use crate::{ExportError, NamedTensor, Trained};
 
 /// Observations of evaluation rollouts that q8 calibrates its activation scales on.
@@ -39,7 +39,7 @@ pub fn encode(
     precision: Precision,
     manifest: Option<&Path>,
 ) -> Result<Vec<u8>, ExportError> {
-    let tensors = agent_tensors(&trained.agent, &trained.arch)
+    let tensors = agent_tensors_with_context(&trained.agent, &trained.context, &trained.arch)
         .map_err(|e| ExportError::file(&trained.source, e))?;
     let stored = match precision {
         Precision::F32 => tensors.iter().map(StoredTensor::f32).collect(),

@@ -55,11 +55,10 @@ use crate::run::{decode_sections, encode_sections};
 /// One initial observation by its pixel address: the scene it was rendered from and the cell.
 pub type Glimpse = (TaskId, Cell);
 
-/// A standard normal draw (Box-Muller on two uniform draws of `rng`).
+/// A standard normal draw: the core's [`Rng::gaussian`], so that the inference core draws the
+/// `noise` variant's context exactly as training did.
 pub fn gaussian(rng: &mut Rng) -> f32 {
-    let u1 = (rng.next_f32() as f64).max(1e-12);
-    let u2 = rng.next_f32() as f64;
-    ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
+    rng.gaussian()
 }
 
 /// Render glimpses as CHW `f32` observations, `[n, 3, 84, 84]`.
@@ -126,6 +125,7 @@ pub struct DinoLearner {
 
 /// A `valid()` (inference) copy of a context source, for rollouts and evaluations.
 #[allow(clippy::large_enum_variant)] // one per rollout round: the size difference costs nothing
+#[derive(Debug)]
 pub enum InferenceContext {
     /// No context.
     None,

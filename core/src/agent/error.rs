@@ -1,5 +1,7 @@
-//! What an agent can refuse: a workspace too small, an unsupported network, a missing context.
+//! What an agent can refuse: a workspace too small, an unsupported network, a missing context,
+//! an episode start of the wrong kind for the variant.
 
+use crate::model::Variant;
 use crate::weights::Unsupported;
 use core::fmt;
 
@@ -24,6 +26,19 @@ pub enum AgentError {
     },
     /// A variant with context decided before any context was given for the episode.
     ContextMissing,
+    /// An episode start that does not give this variant its context (e.g. `begin_episode` of
+    /// an `oracle` agent, which needs the task: `begin_episode_for_task`).
+    EpisodeStart {
+        /// The agent's variant.
+        variant: Variant,
+    },
+    /// An `oracle` task id past the embedding table.
+    TaskOutOfRange {
+        /// The task given.
+        task: u16,
+        /// Rows of `context.oracle.w`.
+        rows: usize,
+    },
 }
 
 impl fmt::Display for AgentError {
@@ -39,6 +54,20 @@ impl fmt::Display for AgentError {
             AgentError::ContextMissing => {
                 f.write_str("no context given for this episode (variant with context)")
             }
+            AgentError::EpisodeStart { variant } => write!(
+                f,
+                "a {variant} agent starts its episodes with {}",
+                match variant {
+                    Variant::Byol => "begin_episode or begin_episode_without_context",
+                    Variant::Cawm => "begin_episode(first observation), which infers the context",
+                    Variant::Oracle => "begin_episode_for_task(task): its context is the task's",
+                    Variant::Noise => "begin_episode_with_noise(rng): its context is fresh noise",
+                }
+            ),
+            AgentError::TaskOutOfRange { task, rows } => write!(
+                f,
+                "task {task} is past the oracle's embedding table ({rows} rows)"
+            ),
         }
     }
 }

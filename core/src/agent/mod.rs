@@ -2,16 +2,26 @@
 //! saccade decision per call, nothing allocated.
 //!
 //! ```text
-//! begin_episode(o_0)       h = c = 0, previous action = start token (context: see below)
+//! begin_episode(o_0)       h = c = 0, previous action = start token, c_task (see below)
 //! decide(o_t) -> a_t       encoder -> e(a_{t-1}) -> LSTM step -> actor logits -> argmax
 //! step(scene, cell) -> a_t the same, reading the glimpse at `cell` straight from the scene
 //! ```
 //!
-//! Variants with a context (`cawm`, `oracle`, `noise`) need `c_task` for each episode: context
-//! inference is not in the core yet ([`Agent::begin_episode`] returns
-//! [`Unsupported::ContextInference`] for them), so give it with
-//! [`Agent::begin_episode_with_context`]. The same weights, workspace length and inputs give
-//! bit-identical logits on every run, whatever the workspace held before.
+//! Each variant starts its episodes in its own way, since each takes `c_task` from elsewhere
+//! (`model::arch`, "The context module"); a start of the wrong kind is refused with
+//! [`AgentError::EpisodeStart`]:
+//!
+//! | variant | episode start | `c_task` |
+//! |---------|---------------|----------|
+//! | `byol` | [`Agent::begin_episode`] or [`Agent::begin_episode_without_context`] | none |
+//! | `cawm` | [`Agent::begin_episode`]`(o_0)` | the context encoder on `o_0`, pooled, layer-normed |
+//! | `oracle` | [`Agent::begin_episode_for_task`]`(task)` | row `task` of `context.oracle.w` |
+//! | `noise` | [`Agent::begin_episode_with_noise`]`(rng)` | `context_dim` draws of [`Rng::gaussian`] |
+//!
+//! [`Agent::begin_episode_with_context`] gives any variant an explicit `c_task` (for tools: the
+//! export tool's parity check feeds burn's noise draws through it). Context inference runs once
+//! per episode, in the workspace of the decisions (no allocation). The same weights, workspace
+//! length and inputs give bit-identical logits on every run, whatever the workspace held before.
 //!
 //! A `q8` file runs the same API in integer arithmetic (`agent::q8`, formats in
 //! [`crate::weights::q8`]): the same inputs give the same integer logits on every platform.
@@ -45,14 +55,14 @@ pub use workspace::{workspace_len, workspace_len_for};
 use crate::env::{
     Action, Cell, OBS_CHANNELS, OBS_SIZE, Observation, SCENE_HEIGHT, SCENE_WIDTH, Scene,
 };
-use crate::model::{EncoderArch, ModelArch, START_TOKEN};
+use crate::model::{ConvStack, EncoderArch, ModelArch, ORACLE_TABLE_ROWS, START_TOKEN, Variant};
 use crate::nn::conv::{Input, conv2d_relu};
 use crate::nn::linear::{linear, row};
 use crate::nn::lstm::lstm_cell;
-use crate::nn::norm::layer_norm;
+use crate::nn::norm::{layer_norm, normalize};
 use crate::rng::Rng;
 use crate::weights::q8::LOGIT_FRAC_BITS;
-use crate::weights::{Precision, Unsupported, Weights};
+use crate::weights::{ConvTensors, Precision, Unsupported, Weights};
 use q8::Q8Layout;
 use workspace::Layout;
 
@@ -117,26 +127,102 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         self.prev_action = START_TOKEN;
     }
 
-    /// Start an episode whose first observation is `first_obs`: zero LSTM state, start token.
-    /// Variants with a context would infer `c_task` from `first_obs` here; that is not in the
-    /// core yet, so they get [`Unsupported::ContextInference`] (use
-    /// [`Agent::begin_episode_with_context`]).
+    /// Start an episode whose first observation is `first_obs`: zero LSTM state, start token,
+    /// and for `cawm` the context inferred from `first_obs`. `oracle` and `noise` get
+    /// [`AgentError::EpisodeStart`] (they start with [`Agent::begin_episode_for_task`] and
+    /// [`Agent::begin_episode_with_noise`]).
     pub fn begin_episode(&mut self, first_obs: &Observation) -> Result<(), AgentError> {
-        let _ = first_obs;
-        self.begin_episode_without_context()
+        match self.arch().variant {
+            Variant::Byol => {
+                self.reset();
+                Ok(())
+            }
+            Variant::Cawm => {
+                self.reset();
+                let input = obs_input(first_obs);
+                match &self.q8 {
+                    Some(q) => q8::infer_context(&self.weights, self.ws, q, &input),
+                    None => self.infer_context(&input),
+                }
+                self.context_ready = true;
+                Ok(())
+            }
+            variant => Err(AgentError::EpisodeStart { variant }),
+        }
     }
 
     /// [`Agent::begin_episode`] for a variant without context (`byol`), which never looks at
     /// the first observation before deciding on it.
     pub fn begin_episode_without_context(&mut self) -> Result<(), AgentError> {
-        if self.arch().variant.has_context() {
-            return Err(Unsupported::ContextInference.into());
+        let variant = self.arch().variant;
+        if variant.has_context() {
+            return Err(AgentError::EpisodeStart { variant });
         }
         self.reset();
         Ok(())
     }
 
-    /// Start an episode with an explicit `c_task` (`context_dim` values; empty for `byol`).
+    /// Start an `oracle` episode of task `task` (its id in the task manifest): `c_task` is row
+    /// `task` of the learned embedding. Other variants get [`AgentError::EpisodeStart`], a task
+    /// past the table [`AgentError::TaskOutOfRange`].
+    pub fn begin_episode_for_task(&mut self, task: u16) -> Result<(), AgentError> {
+        let arch = *self.arch();
+        if arch.variant != Variant::Oracle {
+            return Err(AgentError::EpisodeStart {
+                variant: arch.variant,
+            });
+        }
+        let t = task as usize;
+        if t >= ORACLE_TABLE_ROWS {
+            return Err(AgentError::TaskOutOfRange {
+                task,
+                rows: ORACLE_TABLE_ROWS,
+            });
+        }
+        self.reset();
+        match &self.q8 {
+            Some(q) => q8::set_task(&self.weights, self.ws, q, t),
+            None => {
+                let at = self.context_at();
+                row(
+                    self.weights.ctx_oracle,
+                    t,
+                    &mut self.ws[at..at + arch.context_dim],
+                );
+            }
+        }
+        self.context_ready = true;
+        Ok(())
+    }
+
+    /// Start a `noise` episode: `c_task` is `context_dim` fresh standard normal draws of `rng`
+    /// ([`Rng::gaussian`], in order), so the same seed gives the same episodes. Training drew
+    /// its noise with the same function but from its own stream: seed `rng` alike (or give the
+    /// draws with [`Agent::begin_episode_with_context`]) to reproduce a burn episode. Other
+    /// variants get [`AgentError::EpisodeStart`].
+    pub fn begin_episode_with_noise(&mut self, rng: &mut Rng) -> Result<(), AgentError> {
+        let arch = *self.arch();
+        if arch.variant != Variant::Noise {
+            return Err(AgentError::EpisodeStart {
+                variant: arch.variant,
+            });
+        }
+        self.reset();
+        match &self.q8 {
+            Some(q) => q8::set_noise(&self.weights, self.ws, q, rng),
+            None => {
+                let at = self.context_at();
+                for v in &mut self.ws[at..at + arch.context_dim] {
+                    *v = rng.gaussian();
+                }
+            }
+        }
+        self.context_ready = true;
+        Ok(())
+    }
+
+    /// Start an episode with an explicit `c_task` (`context_dim` values; empty for `byol`),
+    /// for any variant.
     pub fn begin_episode_with_context(&mut self, context: &[f32]) -> Result<(), AgentError> {
         let arch = *self.arch();
         if context.len() != arch.context_dim {
@@ -149,11 +235,65 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         if let Some(q) = &self.q8 {
             q8::set_context(&self.weights, self.ws, q, context);
         } else {
-            let at = self.layout.x + arch.feature_dim() + arch.action_embed_dim;
+            let at = self.context_at();
             self.ws[at..at + context.len()].copy_from_slice(context);
         }
         self.context_ready = true;
         Ok(())
+    }
+
+    /// The current episode's `c_task` (f32 and f16 files; empty for a q8 file and for `byol`).
+    pub fn context(&self) -> &[f32] {
+        if self.q8.is_some() {
+            return &[];
+        }
+        let at = self.context_at();
+        &self.ws[at..at + self.arch().context_dim]
+    }
+
+    /// A q8 file's current `c_task`, `i8` in the LSTM input's scale `s_x` (`wm.lstm.x_scale`);
+    /// `None` for other precisions.
+    pub fn context_q8(&self) -> Option<&[i8]> {
+        self.q8
+            .as_ref()
+            .map(|q| q8::context(self.ws, q, self.weights.arch()))
+    }
+
+    /// Offset of `c_task` in the f32 workspace: the LSTM input `[z, e(a), c_task]`.
+    fn context_at(&self) -> usize {
+        let arch = self.arch();
+        self.layout.x + arch.feature_dim() + arch.action_embed_dim
+    }
+
+    /// `cawm` in f32: the context convolutions on the first glimpse (in the encoder's regions),
+    /// the mean of each channel, and the norm without scale or shift, into the LSTM input.
+    fn infer_context(&mut self, input: &Input<'_>) {
+        let arch = *self.weights.arch();
+        let Some(convs) = arch.context_convs() else {
+            return;
+        };
+        let at = self.context_at() - self.layout.x;
+        let l = self.layout;
+        let (even, rest) = self.ws.split_at_mut(l.odd);
+        let (odd, rest) = rest.split_at_mut(l.patches - l.odd);
+        let (patches, rest) = rest.split_at_mut(l.x - l.patches);
+        let x = &mut rest[..l.h - l.x];
+        let out_even = conv_stack(
+            &convs,
+            &self.weights.ctx_convs,
+            input,
+            arch.obs_size,
+            (&mut *even, &mut *odd),
+            patches,
+        );
+        let out: &[f32] = if out_even { even } else { odd };
+        let side = convs.out_size(arch.obs_size);
+        let n = side * side;
+        let c = &mut x[at..at + arch.context_dim];
+        for (v, plane) in c.iter_mut().zip(out.chunks_exact(n)) {
+            *v = plane.iter().sum::<f32>() / n as f32;
+        }
+        normalize(c);
     }
 
     /// Decide the next saccade from the current glimpse (argmax of the actor's logits).
@@ -295,25 +435,17 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         let (c, rest) = rest.split_at_mut(l.gates - l.c);
         let (gates, logits) = rest.split_at_mut(l.logits - l.gates);
 
-        // Encoder: conv + ReLU layers, ping-ponging between the even and odd regions.
-        let mut side = arch.obs_size;
-        for (i, layer) in convs.layers().iter().enumerate() {
-            let t = &w.convs[i];
-            let out_len = layer.out_channels * layer.out_size(side) * layer.out_size(side);
-            if i == 0 {
-                conv2d_relu(layer, input, t.w, t.b, patches, &mut even[..out_len]);
-            } else if i % 2 == 1 {
-                let src = Input::Chw { data: even, side };
-                conv2d_relu(layer, &src, t.w, t.b, patches, &mut odd[..out_len]);
-            } else {
-                let src = Input::Chw { data: odd, side };
-                conv2d_relu(layer, &src, t.w, t.b, patches, &mut even[..out_len]);
-            }
-            side = layer.out_size(side);
-        }
+        let out_even = conv_stack(
+            &convs,
+            &w.convs,
+            input,
+            arch.obs_size,
+            (&mut *even, &mut *odd),
+            patches,
+        );
         let flat_len = convs.flat_dim(arch.obs_size);
         // Flattened [C, H, W]: the last layer's output as stored.
-        let flat = if convs.num_layers() % 2 == 1 {
+        let flat = if out_even {
             &even[..flat_len]
         } else {
             &odd[..flat_len]
@@ -330,6 +462,34 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         linear(w.actor_w, w.actor_b, h, logits, false);
         Ok(())
     }
+}
+
+/// The convolutions `convs` (tensors `t`) + ReLU on `input`, ping-ponging between `even` and
+/// `odd`; returns whether the last output is in `even`.
+fn conv_stack(
+    convs: &ConvStack,
+    t: &[ConvTensors<'_>],
+    input: &Input<'_>,
+    obs_size: usize,
+    (even, odd): (&mut [f32], &mut [f32]),
+    patches: &mut [f32],
+) -> bool {
+    let mut side = obs_size;
+    for (i, layer) in convs.layers().iter().enumerate() {
+        let t = &t[i];
+        let out_len = layer.out_channels * layer.out_size(side) * layer.out_size(side);
+        if i == 0 {
+            conv2d_relu(layer, input, t.w, t.b, patches, &mut even[..out_len]);
+        } else if i % 2 == 1 {
+            let src = Input::Chw { data: even, side };
+            conv2d_relu(layer, &src, t.w, t.b, patches, &mut odd[..out_len]);
+        } else {
+            let src = Input::Chw { data: odd, side };
+            conv2d_relu(layer, &src, t.w, t.b, patches, &mut even[..out_len]);
+        }
+        side = layer.out_size(side);
+    }
+    convs.num_layers() % 2 == 1
 }
 
 fn obs_input(obs: &Observation) -> Input<'_> {

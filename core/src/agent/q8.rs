@@ -7,15 +7,18 @@
 //! (`i32`), the LSTM input `x = [z, e(a), c_task]` (`i8`), `h` (`i16`, Q15), `c` (`i32`, Q15), the
 //! gates (`i32`, Q12) and the 81 logits (`i32`, Q16). Every region starts on a word.
 
-use super::workspace::max;
-use crate::model::{EncoderArch, ModelArch};
+use super::workspace::{conv_regions, max};
+use crate::model::{ConvStack, EncoderArch, ModelArch};
 use crate::nn::conv::Input;
+use crate::nn::q8::as_i8;
 use crate::nn::q8::conv::{Input as Q8Input, MR, conv2d_relu_q8, window_to_chw};
 use crate::nn::q8::linear::linear_q8;
 use crate::nn::q8::lstm::lstm_cell_q8;
 use crate::nn::q8::norm::layer_norm_q8;
-use crate::weights::Weights;
+use crate::rng::Rng;
+use crate::weights::ConvTensors;
 use crate::weights::q8::FC_OUT_MAX;
+use crate::weights::{Tensor, Weights};
 
 /// Offsets (in words) of the q8 workspace regions for one architecture.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -40,27 +43,17 @@ const fn words(bytes: usize) -> usize {
 impl Q8Layout {
     /// The layout for `arch` (conv encoders; the ResNet-18 encoder gets empty encoder regions).
     pub(crate) const fn new(arch: &ModelArch) -> Q8Layout {
-        let (mut even, mut odd, mut patches, mut wide) = (0, 0, 0, 0);
+        let mut r = [0; 4];
         if let EncoderArch::Conv { convs, .. } = arch.encoder {
-            let mut side = arch.obs_size;
-            let mut i = 0;
-            while i < convs.num_layers() {
-                let l = convs.layer(i);
-                let os = l.out_size(side);
-                let out = l.out_channels * os * os;
-                if i % 2 == 0 {
-                    even = max(even, out);
-                } else {
-                    odd = max(odd, out);
-                }
-                patches = max(patches, os * l.in_channels * l.kernel * l.kernel);
-                wide = max(wide, MR * l.in_channels * l.kernel * l.kernel);
-                side = os;
-                i += 1;
-            }
-            patches = max(patches, convs.flat_dim(arch.obs_size));
+            r = conv_regions(convs, arch.obs_size, MR, r);
+            r[2] = max(r[2], convs.flat_dim(arch.obs_size));
         }
-        patches = max(patches, arch.lstm.input_dim);
+        // The context encoder (`cawm`) runs in the same regions at an episode start.
+        if let Some(convs) = arch.context_convs() {
+            r = conv_regions(convs, arch.obs_size, MR, r);
+        }
+        let [even, odd, patches, wide] = r;
+        let patches = max(patches, arch.lstm.input_dim);
         let hidden = arch.lstm.hidden;
         // The odd region also holds the glimpse as CHW planes for the first convolution.
         let odd = max(odd, arch.obs_channels * arch.obs_size * arch.obs_size);
@@ -68,7 +61,8 @@ impl Q8Layout {
         let wide_at = odd_at + words(odd);
         let patches_at = wide_at + words(2 * wide);
         let fc = patches_at + words(2 * patches);
-        let x = fc + arch.feature_dim();
+        // The fc output, or the context's pooled sums.
+        let x = fc + max(arch.feature_dim(), arch.context_dim);
         let h = x + words(arch.lstm.input_dim);
         let c = h + words(2 * hidden);
         let gates = c + hidden;
@@ -113,6 +107,148 @@ pub(crate) fn set_context(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, context
     for (q, &v) in x[at..at + context.len()].iter_mut().zip(context) {
         *q = libm::roundf(v / s_x).clamp(-127.0, 127.0) as i8;
     }
+}
+
+/// The context's place in the LSTM input `x` (`i8`): after `z` and `e(a)`.
+fn context_of_x<'a>(ws: &'a mut [f32], l: &Q8Layout, arch: &ModelArch) -> &'a mut [i8] {
+    let x: &mut [i8] = bytemuck::cast_slice_mut(&mut as_words(ws)[l.x..l.h]);
+    let at = arch.feature_dim() + arch.action_embed_dim;
+    &mut x[at..at + arch.context_dim]
+}
+
+/// The current `c_task` (`i8`, scale `s_x`).
+pub(crate) fn context<'a>(ws: &'a [f32], l: &Q8Layout, arch: &ModelArch) -> &'a [i8] {
+    let x: &[i8] = bytemuck::cast_slice(&as_words_ref(ws)[l.x..l.h]);
+    let at = arch.feature_dim() + arch.action_embed_dim;
+    &x[at..at + arch.context_dim]
+}
+
+/// `oracle`: the embedding of `task` (a row below `ORACLE_TABLE_ROWS`, checked by the agent),
+/// already in the LSTM input's scale.
+pub(crate) fn set_task(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, task: usize) {
+    let d = w.arch().context_dim;
+    let row = &as_i8(w.ctx_oracle.bytes())[task * d..(task + 1) * d];
+    context_of_x(ws, l, w.arch()).copy_from_slice(row);
+}
+
+/// `noise`: fresh standard normal draws of `rng`, quantized with `s_x` (float, once per
+/// episode, as [`set_context`]).
+pub(crate) fn set_noise(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, rng: &mut Rng) {
+    let s_x = w.q8.x_scale.get(0).unwrap_or(1.0);
+    for q in context_of_x(ws, l, w.arch()) {
+        *q = libm::roundf(rng.gaussian() / s_x).clamp(-127.0, 127.0) as i8;
+    }
+}
+
+/// `cawm`: `c_task` from the first glimpse in integers: the context convolutions, the sum of
+/// the last one's outputs per channel (the mean up to `1 / N`, which the norm's `E` holds), and
+/// the integer layer norm into the LSTM input (formats in [`crate::weights::q8`]).
+pub(crate) fn infer_context(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, input: &Input<'_>) {
+    let arch = *w.arch();
+    let Some(convs) = arch.context_convs() else {
+        return;
+    };
+    let words = as_words(&mut ws[..l.total]);
+    let (even, rest) = words.split_at_mut(l.odd);
+    let (odd, rest) = rest.split_at_mut(l.wide - l.odd);
+    let (wide, rest) = rest.split_at_mut(l.patches - l.wide);
+    let (patches, rest) = rest.split_at_mut(l.fc - l.patches);
+    let (fc, rest) = rest.split_at_mut(l.x - l.fc);
+    let x: &mut [i8] = bytemuck::cast_slice_mut(&mut rest[..l.h - l.x]);
+    let even: &mut [u8] = bytemuck::cast_slice_mut(even);
+    let odd: &mut [u8] = bytemuck::cast_slice_mut(odd);
+    let wide: &mut [i16] = bytemuck::cast_slice_mut(wide);
+    let patches: &mut [i16] = bytemuck::cast_slice_mut(patches);
+    let out_even = conv_stack_q8(
+        &convs,
+        &w.ctx_convs,
+        &w.q8.ctx_conv_rq,
+        input,
+        arch.obs_size,
+        (&mut *even, &mut *odd),
+        (&mut *wide, &mut *patches),
+    );
+    let side = convs.out_size(arch.obs_size);
+    let n = side * side;
+    let d = arch.context_dim;
+    let out: &[u8] = if out_even { even } else { odd };
+    let sums = &mut fc[..d];
+    for (s, plane) in sums.iter_mut().zip(out.chunks_exact(n)) {
+        *s = plane.iter().map(|&v| v as i32).sum();
+    }
+    let at = arch.feature_dim() + arch.action_embed_dim;
+    layer_norm_q8(
+        w.q8.ctx_norm_w.bytes(),
+        w.q8.ctx_norm_b.bytes(),
+        w.q8.ctx_norm_eps.bytes(),
+        sums,
+        &mut x[at..at + d],
+    );
+}
+
+/// The convolutions `convs` (tensors `t`, requantization `rq`) on a glimpse, ping-ponging
+/// between the `u8` regions `even` and `odd` (the glimpse's CHW planes first go to `odd`);
+/// returns whether the last output is in `even`. `scratch` is `(wide, patches)`.
+fn conv_stack_q8(
+    convs: &ConvStack,
+    t: &[ConvTensors<'_>],
+    rq: &[Tensor<'_>],
+    input: &Input<'_>,
+    obs_size: usize,
+    (even, odd): (&mut [u8], &mut [u8]),
+    (wide, patches): (&mut [i16], &mut [i16]),
+) -> bool {
+    let glimpse = match *input {
+        Input::Hwc {
+            pixels,
+            width,
+            height,
+            x0,
+            y0,
+            side,
+        } => Q8Input::Hwc {
+            pixels,
+            width,
+            height,
+            x0,
+            y0,
+            side,
+        },
+        // The agent only ever passes glimpses of u8 images.
+        Input::Chw { side, .. } => Q8Input::Chw { data: &[], side },
+    };
+    // The glimpse as CHW planes in the odd region (free until the second convolution).
+    window_to_chw(&glimpse, odd);
+    let channels = convs.layer(0).in_channels;
+    let mut side = obs_size;
+    for (i, layer) in convs.layers().iter().enumerate() {
+        let (t, rq) = (&t[i], rq[i].bytes());
+        let os = layer.out_size(side);
+        let out_len = layer.out_channels * os * os;
+        let (wb, bb) = (t.w.bytes(), t.b.bytes());
+        if i == 0 {
+            let (planes, _) = odd.split_at(channels * side * side);
+            let first = Q8Input::Chw { data: planes, side };
+            conv2d_relu_q8(
+                layer,
+                &first,
+                wb,
+                bb,
+                rq,
+                wide,
+                patches,
+                &mut even[..out_len],
+            );
+        } else if i % 2 == 1 {
+            let src = Q8Input::Chw { data: even, side };
+            conv2d_relu_q8(layer, &src, wb, bb, rq, wide, patches, &mut odd[..out_len]);
+        } else {
+            let src = Q8Input::Chw { data: odd, side };
+            conv2d_relu_q8(layer, &src, wb, bb, rq, wide, patches, &mut even[..out_len]);
+        }
+        side = os;
+    }
+    convs.num_layers() % 2 == 1
 }
 
 /// The Q16 logits of the last decision.
@@ -171,57 +307,17 @@ pub(crate) fn forward(
     let x = &mut x[..arch.lstm.input_dim];
     let h = &mut h[..arch.lstm.hidden];
 
-    let glimpse = match *input {
-        Input::Hwc {
-            pixels,
-            width,
-            height,
-            x0,
-            y0,
-            side,
-        } => Q8Input::Hwc {
-            pixels,
-            width,
-            height,
-            x0,
-            y0,
-            side,
-        },
-        // The agent only ever passes glimpses of u8 images.
-        Input::Chw { side, .. } => Q8Input::Chw { data: &[], side },
-    };
-    // The glimpse as CHW planes in the odd region (free until the second convolution).
-    window_to_chw(&glimpse, odd);
-    let mut side = arch.obs_size;
-    for (i, layer) in convs.layers().iter().enumerate() {
-        let (t, rq) = (&w.convs[i], w.q8.conv_rq[i].bytes());
-        let os = layer.out_size(side);
-        let out_len = layer.out_channels * os * os;
-        let (wb, bb) = (t.w.bytes(), t.b.bytes());
-        if i == 0 {
-            let (planes, _) = odd.split_at(arch.obs_channels * side * side);
-            let first = Q8Input::Chw { data: planes, side };
-            conv2d_relu_q8(
-                layer,
-                &first,
-                wb,
-                bb,
-                rq,
-                wide,
-                patches,
-                &mut even[..out_len],
-            );
-        } else if i % 2 == 1 {
-            let src = Q8Input::Chw { data: even, side };
-            conv2d_relu_q8(layer, &src, wb, bb, rq, wide, patches, &mut odd[..out_len]);
-        } else {
-            let src = Q8Input::Chw { data: odd, side };
-            conv2d_relu_q8(layer, &src, wb, bb, rq, wide, patches, &mut even[..out_len]);
-        }
-        side = os;
-    }
+    let out_even = conv_stack_q8(
+        &convs,
+        &w.convs,
+        &w.q8.conv_rq,
+        input,
+        arch.obs_size,
+        (&mut *even, &mut *odd),
+        (&mut *wide, &mut *patches),
+    );
     let flat_len = convs.flat_dim(arch.obs_size);
-    let flat = if convs.num_layers() % 2 == 1 {
+    let flat = if out_even {
         &even[..flat_len]
     } else {
         &odd[..flat_len]

@@ -4,7 +4,7 @@
 //! odd-numbered ones (they ping-pong), the im2col patches of one output row, the LSTM input
 //! `[z, e(a), c_task]`, `h`, `c`, the gates `[4 * hidden]` and the 81 logits.
 
-use crate::model::{EncoderArch, ModelArch};
+use crate::model::{ConvStack, EncoderArch, ModelArch};
 use crate::weights::Precision;
 
 /// Offsets and lengths of the workspace regions for one architecture.
@@ -26,27 +26,44 @@ pub(crate) const fn max(a: usize, b: usize) -> usize {
     if a > b { a } else { b }
 }
 
+/// The largest regions a conv stack needs, in elements, folded into `r`: `[even, odd,
+/// patches, wide]` (outputs of even- and odd-numbered layers, the im2col patches of one output
+/// row, and `wide_rows` rows of one layer's weights). Shared by the f32 and q8 layouts, and by
+/// the observation and the context encoders, which use the same regions one after the other.
+pub(crate) const fn conv_regions(
+    convs: ConvStack,
+    obs_size: usize,
+    wide_rows: usize,
+    mut r: [usize; 4],
+) -> [usize; 4] {
+    let mut side = obs_size;
+    let mut i = 0;
+    while i < convs.num_layers() {
+        let l = convs.layer(i);
+        let os = l.out_size(side);
+        let out = l.out_channels * os * os;
+        let patch = l.in_channels * l.kernel * l.kernel;
+        r[i % 2] = max(r[i % 2], out);
+        r[2] = max(r[2], os * patch);
+        r[3] = max(r[3], wide_rows * patch);
+        side = os;
+        i += 1;
+    }
+    r
+}
+
 impl Layout {
     /// The layout for `arch` (conv encoders; the ResNet-18 encoder gets empty encoder regions).
+    /// The context encoder (`cawm`) runs in the encoder's regions at an episode start.
     pub(crate) const fn new(arch: &ModelArch) -> Layout {
-        let (mut even, mut odd, mut patches) = (0, 0, 0);
+        let mut r = [0; 4];
         if let EncoderArch::Conv { convs, .. } = arch.encoder {
-            let mut side = arch.obs_size;
-            let mut i = 0;
-            while i < convs.num_layers() {
-                let l = convs.layer(i);
-                let os = l.out_size(side);
-                let out = l.out_channels * os * os;
-                if i % 2 == 0 {
-                    even = max(even, out);
-                } else {
-                    odd = max(odd, out);
-                }
-                patches = max(patches, os * l.in_channels * l.kernel * l.kernel);
-                side = os;
-                i += 1;
-            }
+            r = conv_regions(convs, arch.obs_size, 0, r);
         }
+        if let Some(convs) = arch.context_convs() {
+            r = conv_regions(convs, arch.obs_size, 0, r);
+        }
+        let [even, odd, patches, _] = r;
         let hidden = arch.lstm.hidden;
         let odd_at = even;
         let patches_at = odd_at + odd;
@@ -125,5 +142,10 @@ mod tests {
         assert_eq!(l.patches - l.odd, 5184);
         assert_eq!(l.x - l.patches, 9 * 512);
         assert_eq!(l.total - l.x, 384 + 256 + 256 + 1024 + 81);
+        // cawm: the context's conv2 (256 x 7 x 7) fits the even region; conv1's patches are
+        // the encoder's; the LSTM input grows by c_task.
+        let c = Layout::new(&ModelArch::new(Preset::Small, Variant::Cawm));
+        assert_eq!((c.odd, c.patches, c.x), (l.odd, l.patches, l.x));
+        assert_eq!(c.total - c.x, 384 + 256 + 256 + 256 + 1024 + 81);
     }
 }

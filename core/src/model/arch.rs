@@ -101,6 +101,18 @@
 //! |------|-------|
 //! | `context.encoder.conv{i}.w`, `context.encoder.conv{i}.b` | `[out, in, k, k]`, `[out]` (pooled conv) |
 //! | `context.encoder.stem.*`, `context.encoder.layer{l}.{j}.*` | as `encoder.*` of ResNet-18 (`paper`) |
+//!
+//! The encoder is the one whose pooled feature gave `c_task` in training (the EMA teacher's by
+//! default, `context_from_teacher`), BatchNorm folded as in the observation encoder (only
+//! ResNet-18 has any). An `oracle` file holds instead its task embedding, and a `noise` file
+//! nothing: its `c_task` is a fresh draw of [`crate::rng::Rng::gaussian`] per episode.
+//!
+//! | name | shape | variant |
+//! |------|-------|---------|
+//! | `context.oracle.w` | `[ORACLE_TABLE_ROWS, context_dim]` (row = task id) | `oracle` |
+//!
+//! [`ModelArch::for_each_tensor`] lists these right after the observation encoder's tensors;
+//! a `q8` file's integer forms (and the integer pooling and norm) are in `weights::q8`.
 
 use crate::env::{NUM_ACTIONS, OBS_CHANNELS, OBS_SIZE};
 use core::fmt;
@@ -113,6 +125,11 @@ pub const LAYER_NORM_EPS: f32 = 1e-5;
 
 /// The most convolution layers a [`ConvStack`] holds.
 pub const MAX_CONV_LAYERS: usize = 4;
+
+/// Rows of the `oracle` variant's task embedding `context.oracle.w`: the most tasks it embeds
+/// (task ids `0..256`; a manifest has fewer, the other rows stay at their initialization).
+/// The trainer's table has this many rows.
+pub const ORACLE_TABLE_ROWS: usize = 256;
 
 /// A size preset: the same network with other numbers.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -665,6 +682,18 @@ impl ModelArch {
         }
     }
 
+    /// The convolutions of the pooled conv context encoder (`cawm` on `tiny` and `small`);
+    /// `None` for the other variants and for the ResNet-18 context encoder.
+    pub const fn context_convs(&self) -> Option<ConvStack> {
+        match self.context() {
+            Some(ContextArch {
+                encoder: ContextEncoderArch::PooledConv { convs },
+                ..
+            }) => Some(convs),
+            _ => None,
+        }
+    }
+
     /// Rows of the action-embedding table: the actions plus the start token.
     pub const fn action_embed_rows(&self) -> usize {
         self.num_actions + 1
@@ -742,6 +771,17 @@ impl ModelArch {
                     }
                 }
             }
+        }
+        // The context source's tensors (decision: they give `c_task` at each episode start).
+        match self.variant {
+            Variant::Cawm => ContextArch::new(self.preset)
+                .for_each_tensor(|t| emit(t.name, t.shape(), t.decision)),
+            Variant::Oracle => emit(
+                TensorName::new("context.oracle.w"),
+                &[ORACLE_TABLE_ROWS, self.context_dim],
+                true,
+            ),
+            Variant::Byol | Variant::Noise => {}
         }
         let hidden = self.lstm.hidden;
         emit(

@@ -9,5 +9,6 @@ pub mod arch;
 
 pub use arch::{
     ContextArch, ContextEncoderArch, ConvLayer, ConvStack, EncoderArch, LAYER_NORM_EPS, LstmArch,
-    MAX_CONV_LAYERS, ModelArch, Preset, ResNetArch, START_TOKEN, TensorName, TensorSpec, Variant,
+    MAX_CONV_LAYERS, ModelArch, ORACLE_TABLE_ROWS, Preset, ResNetArch, START_TOKEN, TensorName,
+    TensorSpec, Variant,
 };

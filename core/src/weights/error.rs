@@ -14,9 +14,6 @@ pub enum Unsupported {
     Q8Precision,
     /// The ResNet-18 encoder of the `paper` preset has no forward pass in the core yet.
     ResNetEncoder,
-    /// Context inference (`cawm`, `oracle`, `noise`) at episode start is not in the core yet;
-    /// give the context explicitly with `Agent::begin_episode_with_context`.
-    ContextInference,
 }
 
 impl fmt::Display for Unsupported {
@@ -27,9 +24,6 @@ impl fmt::Display for Unsupported {
             }
             Unsupported::ResNetEncoder => {
                 "the ResNet-18 encoder (paper preset) is not supported by this core yet"
-            }
-            Unsupported::ContextInference => {
-                "context inference is not in the core yet (give c_task explicitly)"
             }
         })
     }

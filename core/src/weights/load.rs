@@ -2,9 +2,9 @@
 
 use super::header::{DType, Header, Shape, TensorInfo};
 use super::metadata::{self, Precision};
-use super::q8::{Q8Kind, SHIFT_RANGE, for_each_q8_tensor};
+use super::q8::{FC_OUT_MAX, Q8Kind, SHIFT_RANGE, for_each_q8_tensor};
 use super::{Unsupported, WeightsError};
-use crate::model::{EncoderArch, MAX_CONV_LAYERS, ModelArch, TensorName};
+use crate::model::{ConvStack, EncoderArch, MAX_CONV_LAYERS, ModelArch, TensorName};
 
 /// A tensor's bytes in the caller's buffer (little-endian, row-major), with its element type.
 /// Checked at load: the length is `len * dtype.size()` and every element is finite.
@@ -83,6 +83,12 @@ pub(crate) struct Q8Tensors<'a> {
     pub(crate) x_scale: Tensor<'a>,
     pub(crate) lstm_rq: Tensor<'a>,
     pub(crate) actor_rq: Tensor<'a>,
+    /// `context.encoder.conv{i}.requant` (`cawm`).
+    pub(crate) ctx_conv_rq: [Tensor<'a>; MAX_CONV_LAYERS],
+    /// `context.norm.{w,b,eps}` (`cawm`): the integer norm that gives `c_task`.
+    pub(crate) ctx_norm_w: Tensor<'a>,
+    pub(crate) ctx_norm_b: Tensor<'a>,
+    pub(crate) ctx_norm_eps: Tensor<'a>,
 }
 
 impl Q8Tensors<'_> {
@@ -93,6 +99,10 @@ impl Q8Tensors<'_> {
         x_scale: Tensor::EMPTY,
         lstm_rq: Tensor::EMPTY,
         actor_rq: Tensor::EMPTY,
+        ctx_conv_rq: [Tensor::EMPTY; MAX_CONV_LAYERS],
+        ctx_norm_w: Tensor::EMPTY,
+        ctx_norm_b: Tensor::EMPTY,
+        ctx_norm_eps: Tensor::EMPTY,
     };
 }
 
@@ -121,6 +131,10 @@ pub struct Weights<'a> {
     pub(crate) lstm_b: Tensor<'a>,
     pub(crate) actor_w: Tensor<'a>,
     pub(crate) actor_b: Tensor<'a>,
+    /// `context.encoder.conv{i}` (`cawm`, pooled conv context encoder).
+    pub(crate) ctx_convs: [ConvTensors<'a>; MAX_CONV_LAYERS],
+    /// `context.oracle.w` (`oracle`).
+    pub(crate) ctx_oracle: Tensor<'a>,
     pub(crate) q8: Q8Tensors<'a>,
 }
 
@@ -175,17 +189,22 @@ impl<'a> Weights<'a> {
             }
         }
         let get = |name: TensorName| lookup(&header, name.as_str()).unwrap_or(Tensor::EMPTY);
-        let mut convs = [ConvTensors {
-            w: Tensor::EMPTY,
-            b: Tensor::EMPTY,
-        }; MAX_CONV_LAYERS];
-        if let EncoderArch::Conv { convs: stack, .. } = arch.encoder {
-            for (i, c) in convs.iter_mut().take(stack.num_layers()).enumerate() {
-                let base = TensorName::new("encoder").join("conv").index(i);
-                c.w = get(base.join("w"));
-                c.b = get(base.join("b"));
+        let conv_tensors = |prefix: &str, stack: Option<ConvStack>| {
+            let mut convs = [ConvTensors {
+                w: Tensor::EMPTY,
+                b: Tensor::EMPTY,
+            }; MAX_CONV_LAYERS];
+            if let Some(stack) = stack {
+                for (i, c) in convs.iter_mut().take(stack.num_layers()).enumerate() {
+                    let base = TensorName::new(prefix).join("conv").index(i);
+                    c.w = get(base.join("w"));
+                    c.b = get(base.join("b"));
+                }
             }
-        }
+            convs
+        };
+        let convs = conv_tensors("encoder", encoder_convs(&arch));
+        let ctx_convs = conv_tensors("context.encoder", arch.context_convs());
         let named = |s: &str| get(TensorName::new(s));
         let mut q8 = Q8Tensors::EMPTY;
         if precision == Precision::Q8 {
@@ -202,6 +221,22 @@ impl<'a> Weights<'a> {
             q8.x_scale = named("wm.lstm.x_scale");
             q8.lstm_rq = named("wm.lstm.requant");
             q8.actor_rq = named("policy.actor.requant");
+            if let Some(stack) = arch.context_convs() {
+                for (i, t) in q8
+                    .ctx_conv_rq
+                    .iter_mut()
+                    .take(stack.num_layers())
+                    .enumerate()
+                {
+                    *t = get(TensorName::new("context.encoder")
+                        .join("conv")
+                        .index(i)
+                        .join("requant"));
+                }
+            }
+            q8.ctx_norm_w = named("context.norm.w");
+            q8.ctx_norm_b = named("context.norm.b");
+            q8.ctx_norm_eps = named("context.norm.eps");
         }
         Ok(Weights {
             arch,
@@ -218,6 +253,8 @@ impl<'a> Weights<'a> {
             lstm_b: named("wm.lstm.b"),
             actor_w: named("policy.actor.w"),
             actor_b: named("policy.actor.b"),
+            ctx_convs,
+            ctx_oracle: named("context.oracle.w"),
             q8,
         })
     }
@@ -240,6 +277,14 @@ impl<'a> Weights<'a> {
     /// A `__metadata__` value, raw (escapes undecoded), including keys this core ignores.
     pub fn metadata(&self, key: &str) -> Option<&'a str> {
         self.header.metadata(key)
+    }
+}
+
+/// The observation encoder's convolutions (conv encoders only).
+fn encoder_convs(arch: &ModelArch) -> Option<ConvStack> {
+    match arch.encoder {
+        EncoderArch::Conv { convs, .. } => Some(convs),
+        EncoderArch::ResNet18(_) => None,
     }
 }
 
@@ -361,6 +406,22 @@ const fn q8_fits(arch: &ModelArch) -> bool {
             return false;
         }
         i += 1;
+    }
+    // The context: the same bound per convolution, pooled sums within the norm's input range
+    // (`FC_OUT_MAX`) and at most 512 of them.
+    if let Some(ctx) = arch.context_convs() {
+        let mut i = 0;
+        while i < ctx.num_layers() {
+            let l = ctx.layer(i);
+            if (l.in_channels * l.kernel * l.kernel) as u64 * 255 * 127 > I32 {
+                return false;
+            }
+            i += 1;
+        }
+        let side = ctx.out_size(arch.obs_size) as u64;
+        if side * side * 255 > FC_OUT_MAX as u64 || ctx.out_channels() > 512 {
+            return false;
+        }
     }
     let h = arch.lstm.hidden as u64;
     convs.flat_dim(arch.obs_size) as u64 * 255 * 127 <= I32

@@ -33,6 +33,7 @@ mod error;
 pub mod header;
 pub mod json;
 mod load;
+pub(crate) use load::ConvTensors;
 pub mod metadata;
 pub mod q8;
 mod text;

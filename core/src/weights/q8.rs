@@ -51,6 +51,23 @@
 //! | `wm.lstm.requant` | I32 | `[4H, 3]` | `(M_ih, M_hh, shift)` of `s_x * s_ih[r] * 2^12` and `2^-15 * s_hh[r] * 2^12`, one shift |
 //! | `policy.actor.w`, `.b`, `.requant` | I8, I32, I32 | `[81, H]`, `[81]`, `[81, 2]` | input `h` (`2^-15`), output logits (`2^-16`) |
 //!
+//! The context source (after `encoder.norm.eps`, see `model::arch`, "The context module"):
+//!
+//! | name | dtype | shape | content |
+//! |------|-------|-------|---------|
+//! | `context.encoder.conv{i}.w`, `.b`, `.requant` | I8, I32, I32 | as `encoder.conv{i}` | `cawm`: the context convolutions, input scale `c_0 = 1/255`, output scales `c_{i+1}` (calibrated) |
+//! | `context.norm.w` | I32 | `[D]` | `cawm`: `G = round(2^16 / s_x)` (the norm has no scale: 1 in `x`'s units) |
+//! | `context.norm.b` | I32 | `[D]` | `cawm`: 0 (no shift) |
+//! | `context.norm.eps` | I64 | `[1]` | `cawm`: `E = round(D^2 * eps * (N / c_L)^2)`, `N` the last convolution's positions |
+//! | `context.oracle.w` | I8 | `[ORACLE_TABLE_ROWS, D]` | `oracle`: `round(e / s_x)` (the LSTM input's scale) |
+//!
+//! `cawm` pools in integers: the sum `S_c` of the last convolution's `u8` outputs over its `N`
+//! positions (`S_c * c_L / N` is the mean, and `S_c <= 255 N <= 32767`), then the integer layer
+//! norm below on `S` (`n = D`), which writes `c_task` as `i8` straight into the LSTM input: the
+//! norm is scale-free, so the mean's `1 / N` only enters through `E`. A `noise` file has no
+//! context tensor: its Gaussian draws are quantized with `s_x` (`wm.lstm.x_scale`), the one use
+//! of float in a q8 agent besides sampled actions, once per episode start.
+//!
 //! # The integer layer norm
 //!
 //! On the fc output `q` (`n = F` values): `S = sum q`, `D_i = n * q_i - S` (exactly `n` times
@@ -74,7 +91,9 @@
 //! Logits are compared as integers: the action is the lowest index of the largest logit.
 
 use super::header::DType;
-use crate::model::{EncoderArch, ModelArch, TensorName};
+use crate::model::{
+    ContextEncoderArch, EncoderArch, ModelArch, ORACLE_TABLE_ROWS, TensorName, Variant,
+};
 
 pub use crate::nn::q8::lut::SIGMOID_Q15;
 
@@ -191,6 +210,31 @@ pub fn for_each_q8_tensor(arch: &ModelArch, mut f: impl FnMut(&Q8TensorSpec)) {
         &[feature_dim],
     );
     emit(n("encoder.norm.eps"), DType::I64, Q8Kind::Eps, &[1]);
+    match (arch.context(), arch.variant) {
+        (Some(ctx), _) => {
+            if let ContextEncoderArch::PooledConv { convs } = ctx.encoder {
+                for (i, l) in convs.layers().iter().enumerate() {
+                    let (o, c, k) = (l.out_channels, l.in_channels, l.kernel);
+                    layer(
+                        &mut emit,
+                        TensorName::new("context.encoder").join("conv").index(i),
+                        &[o, c, k, k],
+                    );
+                }
+            }
+            let d = arch.context_dim;
+            emit(n("context.norm.w"), DType::I32, Q8Kind::Bias, &[d]);
+            emit(n("context.norm.b"), DType::I32, Q8Kind::Bias, &[d]);
+            emit(n("context.norm.eps"), DType::I64, Q8Kind::Eps, &[1]);
+        }
+        (None, Variant::Oracle) => emit(
+            n("context.oracle.w"),
+            DType::I8,
+            Q8Kind::Weight,
+            &[ORACLE_TABLE_ROWS, arch.context_dim],
+        ),
+        (None, _) => {}
+    }
     emit(
         n("wm.action_embed.w"),
         DType::I8,

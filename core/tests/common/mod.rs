@@ -6,7 +6,7 @@
 pub mod q8;
 
 use cawm_core::env::{OBS_LEN, Observation, SCENE_LEN, hwc_to_chw_f32};
-use cawm_core::model::{EncoderArch, ModelArch, START_TOKEN};
+use cawm_core::model::{ConvStack, EncoderArch, ModelArch, START_TOKEN};
 use cawm_core::rng::Rng;
 use cawm_core::weights::{Precision, for_each_metadata};
 use std::collections::BTreeMap;
@@ -208,18 +208,12 @@ impl<'a> Reference<'a> {
         &self.tensors[name].values
     }
 
-    /// Logits for `obs`, advancing the state; the next previous action is `argmax`.
-    pub fn step(&mut self, obs: &Observation, context: &[f32]) -> Vec<f32> {
-        assert_eq!(obs.len(), OBS_LEN);
-        let mut x = vec![0.0f32; OBS_LEN];
-        hwc_to_chw_f32(obs, &mut x).unwrap();
-        let EncoderArch::Conv { convs, feature_dim } = self.arch.encoder else {
-            panic!()
-        };
+    /// `prefix.conv{i}` + ReLU of `convs` on CHW planes `x` of side `obs_size`.
+    fn conv_stack(&self, prefix: &str, convs: &ConvStack, mut x: Vec<f32>) -> Vec<f32> {
         let mut side = self.arch.obs_size;
         for (i, l) in convs.layers().iter().enumerate() {
-            let w = self.t(&format!("encoder.conv{i}.w"));
-            let b = self.t(&format!("encoder.conv{i}.b"));
+            let w = self.t(&format!("{prefix}.conv{i}.w"));
+            let b = self.t(&format!("{prefix}.conv{i}.b"));
             let os = l.out_size(side);
             let mut y = vec![0.0f32; l.out_channels * os * os];
             for o in 0..l.out_channels {
@@ -251,6 +245,37 @@ impl<'a> Reference<'a> {
             x = y;
             side = os;
         }
+        x
+    }
+
+    /// `cawm`'s `c_task` of a first observation, from the docs: the context convolutions, the
+    /// mean over positions, the layer norm without scale or shift (f64 statistics).
+    pub fn context(&self, obs: &Observation) -> Vec<f32> {
+        let mut x = vec![0.0f32; OBS_LEN];
+        hwc_to_chw_f32(obs, &mut x).unwrap();
+        let convs = self.arch.context_convs().expect("cawm on a conv preset");
+        let y = self.conv_stack("context.encoder", &convs, x);
+        let n = y.len() / convs.out_channels();
+        let p: Vec<f64> = y
+            .chunks(n)
+            .map(|c| c.iter().map(|&v| v as f64).sum::<f64>() / n as f64)
+            .collect();
+        let d = p.len() as f64;
+        let mean = p.iter().sum::<f64>() / d;
+        let var = p.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / d;
+        let inv = 1.0 / (var + cawm_core::model::LAYER_NORM_EPS as f64).sqrt();
+        p.iter().map(|v| ((v - mean) * inv) as f32).collect()
+    }
+
+    /// Logits for `obs`, advancing the state; the next previous action is `argmax`.
+    pub fn step(&mut self, obs: &Observation, context: &[f32]) -> Vec<f32> {
+        assert_eq!(obs.len(), OBS_LEN);
+        let mut x = vec![0.0f32; OBS_LEN];
+        hwc_to_chw_f32(obs, &mut x).unwrap();
+        let EncoderArch::Conv { convs, feature_dim } = self.arch.encoder else {
+            panic!()
+        };
+        let x = self.conv_stack("encoder", &convs, x);
         let z = matvec(
             self.t("encoder.fc.w"),
             self.t("encoder.fc.b"),

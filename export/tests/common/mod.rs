@@ -17,7 +17,12 @@ pub fn manifest() -> PathBuf {
 /// Train a tiny `byol` run into `dir/NAME` (a few seconds): 16 episodes on tasks 3 and 11,
 /// a short final evaluation. Returns the run folder.
 pub fn tiny_run(dir: &Path, name: &str) -> PathBuf {
-    let mut c = TrainConfig::new(Preset::Tiny, Variant::Byol);
+    tiny_run_of(dir, name, Variant::Byol)
+}
+
+/// [`tiny_run`] of another variant.
+pub fn tiny_run_of(dir: &Path, name: &str, variant: Variant) -> PathBuf {
+    let mut c = TrainConfig::new(Preset::Tiny, variant);
     c.manifest = manifest();
     c.tasks = vec![3, 11];
     c.total_episodes = 16;
