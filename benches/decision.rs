@@ -1,45 +1,135 @@
-//! Latency of one saccade decision (`Agent::step`: foveation, encoder, LSTM step, actor,
-//! argmax), batch 1, one thread, per preset x precision (f32, f16, q8), on the tests'
-//! pseudo-random weights (latency does not depend on their values; q8 quantizes them with the
-//! export tool's quantizer).
+//! Latency of one saccade decision, batch 1, one thread, per preset x precision (f32, f16, q8),
+//! and burn-flex batch-1 inference of the same weights in the same run.
+//!
+//! The weights are a seeded fresh init of the trainer's burn agent (`init_agent`, inference
+//! mode), exported by `cawm-export`'s library (BatchNorm folded, the core's layout) to f32 and
+//! f16 files and quantized to q8 with its quantizer, calibrated on glimpses of a test scene
+//! (latency does not depend on the values). The core times `Agent::step` (foveation, encoder,
+//! LSTM step, actor, argmax); burn times the trainer's rollout step at batch 1
+//! (`rollout::step_batch`: the glimpse to CHW f32, one `Agent::forward` of one step with the
+//! LSTM state carried over, logits and value read back), then the argmax.
 //!
 //! ```sh
 //! RUSTFLAGS="-C target-cpu=native" CARGO_TARGET_DIR=target/native cargo bench --bench decision
 //! ```
 //!
-//! Without the flags an x86_64 build runs the portable kernels (`cawm_core::KERNEL_PATH` is
-//! printed). Besides criterion's estimate of the mean, each case times `DECISIONS` (default 3000)
-//! individual decisions after a warm-up and prints p50 / p99 / max and the fraction of one
-//! core's f32 arithmetic limit (`cawm::latency::PEAK_F32_FLOPS`) that the median reaches, and
-//! for q8 the fraction of the int8 (VNNI) limit, taken as four times the f32 one.
-//! Run some cases only with `ONLY=small/f16,tiny` (substrings of `preset/precision`).
+//! Without the flags an x86_64 build runs the core's portable kernels (`cawm_core::KERNEL_PATH`
+//! is printed). Besides criterion's estimate of the mean, each case times `DECISIONS` (default
+//! 3000; burn a tenth of that) individual decisions after a warm-up and prints p50 / p99 / max,
+//! the fraction of one core's f32 arithmetic limit (`cawm::latency::PEAK_F32_FLOPS`) that the
+//! median reaches (for q8 also of the int8 (VNNI) limit, taken as four times the f32 one), and
+//! how many times faster than burn's median on the same preset it is.
+//! Run some cases only with `ONLY=small/f16,tiny` (substrings of `preset/precision`; burn's
+//! cases are `preset/burn`).
 //!
-//! Not in this bench: burn-flex batch-1 inference of the same weights, which needs the trainer
-//! (burn) built under the bench profile (thin LTO, one codegen unit).
+//! One thread for burn: burn-flex parallelizes with rayon (its own `par_iter`s and gemm's
+//! `Parallelism::Rayon(0)`, which means `rayon::current_num_threads()`), so the bench makes the
+//! global rayon pool one thread, the main thread itself (`use_current_thread`): every parallel
+//! op then runs inline on the calling thread.
 
 #[path = "../core/tests/common/mod.rs"]
 mod common;
 
+use burn::module::Module;
+use burn::tensor::Device;
 use cawm::latency::{Percentiles, decision_macs, fraction_of_limit};
 use cawm_core::agent::{Agent, workspace_len_for};
-use cawm_core::env::{Cell, Scene};
-use cawm_core::model::{ModelArch, Preset, Variant};
+use cawm_core::env::{Action, Cell, OBS_LEN, Scene, foveate};
+use cawm_core::model::{ModelArch, Preset, START_TOKEN, Variant};
 use cawm_core::weights::{Precision, Weights};
-use criterion::{Criterion, criterion_group, criterion_main};
+use cawm_export::file::{StoredTensor, encode};
+use cawm_export::tensors::agent_tensors;
+use cawm_export::weights::metadata;
+use cawm_trainer::nn::init_agent;
+use cawm_trainer::rollout::{RolloutModel, step_batch};
+use criterion::measurement::WallTime;
+use criterion::{BenchmarkGroup, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::time::Instant;
 
-/// Every (preset, precision) timed.
-const CASES: [(Preset, Precision); 6] = [
-    (Preset::Tiny, Precision::F32),
-    (Preset::Tiny, Precision::F16),
-    (Preset::Tiny, Precision::Q8),
-    (Preset::Small, Precision::F32),
-    (Preset::Small, Precision::F16),
-    (Preset::Small, Precision::Q8),
-];
+/// The presets timed, each at every precision and on burn.
+const PRESETS: [Preset; 2] = [Preset::Tiny, Preset::Small];
+/// Seed of the burn init (and of the q8 calibration glimpses).
+const SEED: u64 = 1;
+
+/// One timed case: its name, architecture, precision (`None` for burn) and percentiles.
+struct Row {
+    id: String,
+    arch: ModelArch,
+    precision: Option<Precision>,
+    p: Percentiles,
+}
+
+/// The three core files of one burn agent's weights.
+fn core_files(agent: &cawm_trainer::nn::Agent, arch: &ModelArch) -> [(Precision, Vec<u8>); 3] {
+    let tensors = agent_tensors(agent, arch).unwrap();
+    let file = |precision: Precision, stored: Vec<StoredTensor>| {
+        let bytes = encode(&stored, &metadata(arch, precision, &[]));
+        Weights::from_bytes_for(&bytes, arch).expect("the core accepts the exported file");
+        (precision, bytes)
+    };
+    let q = cawm_export::quantize::quantize(
+        arch,
+        tensors
+            .iter()
+            .map(|t| (t.name.as_str(), t.shape.as_slice(), t.values.as_slice())),
+        &common::q8::calibration_glimpses(100 + SEED, 16),
+    )
+    .unwrap();
+    let q = q
+        .into_iter()
+        .map(|t| StoredTensor {
+            name: t.name,
+            dtype: t.dtype,
+            shape: t.shape,
+            data: t.data,
+        })
+        .collect();
+    [
+        file(
+            Precision::F32,
+            tensors.iter().map(StoredTensor::f32).collect(),
+        ),
+        file(
+            Precision::F16,
+            tensors.iter().map(StoredTensor::f16).collect(),
+        ),
+        file(Precision::Q8, q),
+    ]
+}
+
+/// Times `runs` individual calls of `step` after a 10% warm-up, then lets criterion time it.
+fn time(
+    g: &mut BenchmarkGroup<'_, WallTime>,
+    id: &str,
+    runs: usize,
+    mut step: impl FnMut(usize),
+) -> Option<Percentiles> {
+    let mut times = Vec::with_capacity(runs);
+    for i in 0..runs + runs / 10 {
+        let t = Instant::now();
+        step(i);
+        let dt = t.elapsed().as_secs_f64();
+        if i >= runs / 10 {
+            times.push(dt);
+        }
+    }
+    let mut i = runs + runs / 10;
+    g.bench_function(id, |b| {
+        b.iter(|| {
+            step(i);
+            i += 1;
+        })
+    });
+    Percentiles::of(&mut times)
+}
 
 fn decisions(c: &mut Criterion) {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .use_current_thread()
+        .build_global()
+        .expect("the global rayon pool is built once, here");
     let scene_px = common::test_scene(1);
     let scene = Scene::new(&scene_px).unwrap();
     let runs: usize = std::env::var("DECISIONS")
@@ -52,69 +142,104 @@ fn decisions(c: &mut Criterion) {
         .filter(|f| !f.is_empty())
         .map(str::to_string)
         .collect();
+    let wanted = |id: &str| filter.is_empty() || filter.iter().any(|f| id.contains(f.as_str()));
     let mut table = Vec::new();
     let mut g = c.benchmark_group("decision");
-    for (preset, precision) in CASES {
-        let id = format!("{}/{}", preset.name(), precision.name());
-        if !filter.is_empty() && !filter.iter().any(|f| id.contains(f.as_str())) {
+    for preset in PRESETS {
+        let arch = ModelArch::new(preset, Variant::Byol);
+        let device = Device::default();
+        device.seed(SEED);
+        let burn_agent = init_agent(&arch, &device).valid();
+        for (precision, file) in core_files(&burn_agent, &arch) {
+            let id = format!("{}/{}", preset.name(), precision.name());
+            if !wanted(&id) {
+                continue;
+            }
+            let weights = Weights::from_bytes(&file).unwrap();
+            let mut ws = vec![0.0f32; workspace_len_for(&arch, precision)];
+            let mut agent = Agent::new(weights, &mut ws).unwrap();
+            let mut cell = Cell::new(16, 11).unwrap();
+            let step = |i: usize| {
+                if i.is_multiple_of(25) {
+                    agent.begin_episode_without_context().unwrap();
+                }
+                cell = agent.step(black_box(&scene), cell).unwrap().apply(cell);
+            };
+            if let Some(p) = time(&mut g, &id, runs, step) {
+                table.push(Row {
+                    id,
+                    arch,
+                    precision: Some(precision),
+                    p,
+                });
+            }
+        }
+        let id = format!("{}/burn", preset.name());
+        if !wanted(&id) {
             continue;
         }
-        let arch = ModelArch::new(preset, Variant::Byol);
-        let file = match precision {
-            Precision::Q8 => common::q8::q8_file(&arch, 1),
-            _ => common::valid_file(&arch, precision, 1),
+        let model = RolloutModel {
+            agent: &burn_agent,
+            device: &device,
+            context: None,
         };
-        let weights = Weights::from_bytes(&file).unwrap();
-        let mut ws = vec![0.0f32; workspace_len_for(&arch, precision)];
-        let mut agent = Agent::new(weights, &mut ws).unwrap();
-        let mut cell = Cell::new(16, 11).unwrap();
-        let mut step = |agent: &mut Agent<'_, '_>, i: usize| {
+        let (mut cell, mut state, mut prev) = (Cell::new(16, 11).unwrap(), None, START_TOKEN);
+        let mut obs = [0u8; OBS_LEN];
+        let step = |i: usize| {
             if i.is_multiple_of(25) {
-                agent.begin_episode_without_context().unwrap();
+                (state, prev) = (None, START_TOKEN);
             }
-            cell = agent.step(black_box(&scene), cell).unwrap().apply(cell);
+            foveate(black_box(&scene), cell, &mut obs);
+            let start = [if state.is_none() { 1.0 } else { 0.0 }];
+            let (logits, _, next) =
+                step_batch(&model, &obs, &[prev as i64], &start, state.take()).unwrap();
+            state = Some(next);
+            prev = common::argmax(&logits);
+            cell = Action::new(prev as u32).unwrap().apply(cell);
         };
-        // Individually timed decisions for the percentiles, after a 10% warm-up.
-        let mut times = Vec::with_capacity(runs);
-        for i in 0..runs + runs / 10 {
-            let t = Instant::now();
-            step(&mut agent, i);
-            let dt = t.elapsed().as_secs_f64();
-            if i >= runs / 10 {
-                times.push(dt);
-            }
+        if let Some(p) = time(&mut g, &id, (runs / 10).max(1), step) {
+            table.push(Row {
+                id,
+                arch,
+                precision: None,
+                p,
+            });
         }
-        if let Some(p) = Percentiles::of(&mut times) {
-            table.push((id.clone(), arch, precision, p));
-        }
-        let mut i = 0;
-        g.bench_function(id.as_str(), |b| {
-            b.iter(|| {
-                step(&mut agent, i);
-                i += 1;
-            })
-        });
     }
     g.finish();
+    print_table(&table, runs);
+}
+
+fn print_table(table: &[Row], runs: usize) {
     println!(
-        "\ndecision latency, kernel path `{}`, one thread, batch 1 ({} timed decisions each)",
+        "\ndecision latency, core kernel path `{}`, one thread, batch 1 ({} timed decisions each, \
+         burn {})",
         cawm_core::KERNEL_PATH,
-        runs
+        runs,
+        (runs / 10).max(1)
     );
-    println!("case        MFLOP   p50 us   p99 us   max us   of the f32 limit   of its own limit");
-    for (id, arch, precision, p) in table {
-        let f32_fraction = fraction_of_limit(&arch, p.p50);
+    println!(
+        "case         MFLOP   p50 us   p99 us   max us   of the f32 limit   of its own limit   \
+         x burn"
+    );
+    for r in table {
+        let f32_fraction = fraction_of_limit(&r.arch, r.p.p50);
         // int8 with VNNI: about four times the f32 arithmetic limit (the issue's anchor).
-        let own = match precision {
-            Precision::Q8 => f32_fraction / 4.0,
+        let own = match r.precision {
+            Some(Precision::Q8) => f32_fraction / 4.0,
             _ => f32_fraction,
         };
+        let burn = table
+            .iter()
+            .find(|b| b.precision.is_none() && b.arch == r.arch)
+            .map_or(String::from("-"), |b| format!("{:.1}", b.p.p50 / r.p.p50));
         println!(
-            "{id:10} {:6.2} {:8.1} {:8.1} {:8.1}   {:15.1}%   {:15.1}%",
-            2.0 * decision_macs(&arch) as f64 / 1e6,
-            p.p50 * 1e6,
-            p.p99 * 1e6,
-            p.max * 1e6,
+            "{:11} {:6.2} {:8.1} {:8.1} {:8.1}   {:15.1}%   {:15.1}%   {burn:>6}",
+            r.id,
+            2.0 * decision_macs(&r.arch) as f64 / 1e6,
+            r.p.p50 * 1e6,
+            r.p.p99 * 1e6,
+            r.p.max * 1e6,
             100.0 * f32_fraction,
             100.0 * own
         );

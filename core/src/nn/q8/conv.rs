@@ -1,16 +1,17 @@
-//! Convolution + bias + ReLU + requantization to `u8`, by rows of im2col patches (as the f32
-//! kernel): the patches of one output row are gathered widened to `i16` (`[out_side, in * k *
-//! k]`, each patch in the weight's `[in, kh, kw]` order), and the row is computed in register
-//! tiles of `MR` channels x `NR` positions ([`dot_tile`]), each block's `i8` weights widened to
-//! `i16` first. The first layer reads the raw pixels (scale 1/255) of the HWC image.
+//! Convolution + bias + ReLU + requantization to `u8`, by bands of im2col patches (as the f32
+//! kernel): the patches of as many output positions as the scratch holds are gathered as `u8`
+//! (`[positions, in * k * k]`, each patch in the weight's `[in, kh, kw]` order), and the band is
+//! computed in register tiles of `MR` channels x `NR` positions ([`dot_u8_tile`]) that read the
+//! file's `i8` weight rows and the patches as they are. The first layer reads the raw pixels
+//! (scale 1/255).
 
-use super::dot::dot_tile;
+use super::dot::dot_u8_tile;
 use super::{as_i8, i32_at, requant, requant_row};
 
 /// Output channels per tile.
 pub(crate) const MR: usize = 4;
 /// Positions per tile.
-const NR: usize = 2;
+const NR: usize = 4;
 use crate::model::ConvLayer;
 
 /// The input of a q8 convolution: one `side x side` image of `u8` values.
@@ -73,43 +74,47 @@ pub(crate) fn window_to_chw(input: &Input<'_>, planes: &mut [u8]) {
         }
         let first = (iy as usize * width + (x0 as isize + xa as isize) as usize) * 3;
         let src = &pixels[first..first + (xb - xa) * 3];
-        for c in 0..3 {
-            let dst = &mut planes[(c * side + y) * side + xa..(c * side + y) * side + xb];
-            for (d, px) in dst.iter_mut().zip(src[c..].iter().step_by(3)) {
-                *d = *px;
-            }
+        let row = |c: usize| (c * side + y) * side;
+        let (r, rest) = planes[row(0) + xa..].split_at_mut(xb - xa);
+        let (g, rest) = rest[row(1) - row(0) - (xb - xa)..].split_at_mut(xb - xa);
+        let b = &mut rest[row(2) - row(1) - (xb - xa)..][..xb - xa];
+        // One pass over the pixels, whole RGB triples (vectorizes as shuffles).
+        for (j, px) in src.chunks_exact(3).enumerate() {
+            r[j] = px[0];
+            g[j] = px[1];
+            b[j] = px[2];
         }
     }
 }
 
-/// `dst[i] = src[i]` widened, in fixed chunks of 4 (kernel rows are short: a loop of runtime
-/// length would run in the scalar tail of a wide vector loop).
+/// A patch wholly inside `[channels, side, side]` planes: kernel `K`, top-left `(ix0, iy0)`.
 #[inline(always)]
-fn widen(src: &[u8], dst: &mut [i16]) {
-    let mut d = dst.chunks_exact_mut(4);
-    let mut s = src.chunks_exact(4);
-    for (dc, sc) in (&mut d).zip(&mut s) {
-        for j in 0..4 {
-            dc[j] = sc[j] as i16;
+fn chw_interior<const K: usize>(
+    patch: &mut [u8],
+    data: &[u8],
+    side: usize,
+    iy0: usize,
+    ix0: usize,
+) {
+    for (c, pc) in patch.chunks_exact_mut(K * K).enumerate() {
+        let base = (c * side + iy0) * side + ix0;
+        for (ky, d) in pc.chunks_exact_mut(K).enumerate() {
+            let at = base + ky * side;
+            let s: &[u8; K] = data[at..at + K].try_into().unwrap();
+            let d: &mut [u8; K] = d.try_into().unwrap();
+            *d = *s;
         }
-    }
-    for (dv, &sv) in d.into_remainder().iter_mut().zip(s.remainder()) {
-        *dv = sv as i16;
     }
 }
 
-/// `dst[i] = src[i]` sign-extended, in fixed chunks of 16.
-#[inline(always)]
-fn widen_i8(src: &[i8], dst: &mut [i16]) {
-    let mut d = dst.chunks_exact_mut(16);
-    let mut s = src.chunks_exact(16);
-    for (dc, sc) in (&mut d).zip(&mut s) {
-        for j in 0..16 {
-            dc[j] = sc[j] as i16;
+/// [`chw_interior`] for any kernel size.
+fn chw_interior_any(patch: &mut [u8], data: &[u8], side: usize, k: usize, iy0: usize, ix0: usize) {
+    for (c, pc) in patch.chunks_exact_mut(k * k).enumerate() {
+        let base = (c * side + iy0) * side + ix0;
+        for (ky, d) in pc.chunks_exact_mut(k).enumerate() {
+            let at = base + ky * side;
+            d.copy_from_slice(&data[at..at + k]);
         }
-    }
-    for (dv, &sv) in d.into_remainder().iter_mut().zip(s.remainder()) {
-        *dv = sv as i16;
     }
 }
 
@@ -121,18 +126,32 @@ fn valid_range(start: isize, k: usize, lo: isize, hi: isize) -> (usize, usize) {
     (a, b)
 }
 
-fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patches: &mut [i16]) {
+/// The patches of the output positions `p0..p0 + patches.len() / kk` (row-major over the
+/// `os x os` output) into `patches`.
+fn fill_patches(layer: &ConvLayer, input: &Input<'_>, os: usize, p0: usize, patches: &mut [u8]) {
     let (k, s, p) = (layer.kernel, layer.stride as isize, layer.padding as isize);
     let kk = layer.in_channels * k * k;
-    let iy0 = oy as isize * s - p;
-    for ox in 0..os {
-        let patch = &mut patches[ox * kk..(ox + 1) * kk];
+    for (i, patch) in patches.chunks_exact_mut(kk).enumerate() {
+        let (oy, ox) = ((p0 + i) / os, (p0 + i) % os);
+        let iy0 = oy as isize * s - p;
         let ix0 = ox as isize * s - p;
         match *input {
             Input::Chw { data, side } => {
                 let (xa, xb) = valid_range(ix0, k, 0, side as isize);
                 let (ya, yb) = valid_range(iy0, k, 0, side as isize);
                 let inside = xa == 0 && xb == k;
+                if inside && ya == 0 && yb == k {
+                    // The common case (every patch of an unpadded layer): one fixed-size copy
+                    // per kernel row (a copy of runtime length would call `memcpy`).
+                    let (iy0, ix0) = (iy0 as usize, ix0 as usize);
+                    match k {
+                        8 => chw_interior::<8>(patch, data, side, iy0, ix0),
+                        4 => chw_interior::<4>(patch, data, side, iy0, ix0),
+                        3 => chw_interior::<3>(patch, data, side, iy0, ix0),
+                        _ => chw_interior_any(patch, data, side, k, iy0, ix0),
+                    }
+                    continue;
+                }
                 for c in 0..layer.in_channels {
                     for ky in 0..k {
                         let dst = &mut patch[(c * k + ky) * k..(c * k + ky + 1) * k];
@@ -143,14 +162,13 @@ fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patc
                         let iy = (iy0 + ky as isize) as usize;
                         let row = &data[(c * side + iy) * side..(c * side + iy + 1) * side];
                         if inside {
-                            // The common case: the whole kernel row is inside the image.
                             let x = ix0 as usize;
-                            widen(&row[x..x + k], dst);
+                            dst.copy_from_slice(&row[x..x + k]);
                         } else {
                             for (j, d) in dst.iter_mut().enumerate() {
                                 let ix = ix0 + j as isize;
                                 *d = if j >= xa && j < xb {
-                                    row[ix as usize] as i16
+                                    row[ix as usize]
                                 } else {
                                     0
                                 };
@@ -187,7 +205,7 @@ fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patc
                             .iter_mut()
                             .zip(pixels[first..].iter().step_by(3))
                         {
-                            *d = *px as i16;
+                            *d = *px;
                         }
                         dst[xb..].fill(0);
                     }
@@ -198,8 +216,10 @@ fn fill_patches(layer: &ConvLayer, input: &Input<'_>, oy: usize, os: usize, patc
 }
 
 /// `out = clamp(requant(conv(input, w) + b), 0, 255)` (`[out_channels, out_side, out_side]`);
-/// `w` I8 `[o, in, k, k]`, `b` I32 `[o]`, `rq` I32 `[o, 2]` as file bytes; `wide` holds at least
-/// `MR * in * k * k` and `patches` `out_side * in * k * k` values (scratch).
+/// `w` I8 `[o, in, k, k]`, `b` I32 `[o]`, `rq` I32 `[o, 2]` as file bytes; `patches` holds at
+/// least `out_side * in * k * k` values (scratch, read as twice as many bytes: a band of two
+/// output rows). `_wide` is not read: the `u8` tiles need no widened weights (it stays in the
+/// signature and the workspace layout for the callers).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn conv2d_relu_q8(
     layer: &ConvLayer,
@@ -207,7 +227,7 @@ pub(crate) fn conv2d_relu_q8(
     w: &[u8],
     b: &[u8],
     rq: &[u8],
-    wide: &mut [i16],
+    _wide: &mut [i16],
     patches: &mut [i16],
     out: &mut [u8],
 ) {
@@ -215,74 +235,134 @@ pub(crate) fn conv2d_relu_q8(
     let kk = layer.in_channels * layer.kernel * layer.kernel;
     let oc = layer.out_channels;
     let w = as_i8(w);
-    let patches = &mut patches[..os * kk];
-    for oy in 0..os {
-        fill_patches(layer, input, oy, os, patches);
-        let rows = Rows {
+    let patches: &mut [u8] = bytemuck::cast_slice_mut(patches);
+    // Positions per band: as many as the scratch holds, at least one output row.
+    let band = (patches.len() / kk.max(1)).min(os * os);
+    assert!(os == 0 || band > 0, "patch scratch smaller than one patch");
+    let mut p0 = 0;
+    while p0 < os * os {
+        let n = band.min(os * os - p0);
+        let patches = &mut patches[..n * kk];
+        fill_patches(layer, input, os, p0, patches);
+        let rows = Band {
+            w,
             b,
             rq,
             kk,
             patches,
-            os,
-            oy,
+            plane: os * os,
+            p0,
         };
         let mut o = 0;
+        while o + MR <= oc {
+            rows.run::<MR>(o, out);
+            o += MR;
+        }
         while o < oc {
-            let m = if o + MR <= oc { MR } else { 1 };
-            // This block's weights, widened (a few percent of the block's multiply-adds).
-            widen_i8(&w[o * kk..(o + m) * kk], &mut wide[..m * kk]);
-            if m == MR {
-                rows.run::<MR>(&wide[..MR * kk], o, out);
-            } else {
-                rows.run::<1>(&wide[..kk], o, out);
+            rows.run::<1>(o, out);
+            o += 1;
+        }
+        p0 += n;
+    }
+}
+
+/// One band of output positions: their patches.
+struct Band<'a> {
+    w: &'a [i8],
+    b: &'a [u8],
+    rq: &'a [u8],
+    kk: usize,
+    patches: &'a [u8],
+    /// Positions per output channel.
+    plane: usize,
+    /// The band's first position.
+    p0: usize,
+}
+
+impl Band<'_> {
+    /// Channels `o0..o0 + M` at every position of the band, `NR` positions per tile.
+    #[inline(always)]
+    fn run<const M: usize>(&self, o0: usize, out: &mut [u8]) {
+        let kk = self.kk;
+        let n = self.patches.len() / kk;
+        let w: [&[i8]; M] = core::array::from_fn(|m| &self.w[(o0 + m) * kk..(o0 + m + 1) * kk]);
+        let patch = |i: usize| &self.patches[i * kk..(i + 1) * kk];
+        // The requantization of channel `o0 + m` in every lane of a tile (lanes `m * NR + n`).
+        let lanes = Lanes::new(self, |k| o0 + k / NR);
+        let mut i = 0;
+        while i + NR <= n {
+            let t = dot_u8_tile::<M, NR>(w, core::array::from_fn(|j| patch(i + j)));
+            let mut acc = [0i32; LANES];
+            for (m, r) in t.iter().enumerate() {
+                acc[m * NR..(m + 1) * NR].copy_from_slice(r);
             }
-            o += m;
+            let q = lanes.requant_relu(&acc);
+            for m in 0..M {
+                let at = (o0 + m) * self.plane + self.p0 + i;
+                out[at..at + NR].copy_from_slice(&q[m * NR..(m + 1) * NR]);
+            }
+            i += NR;
+        }
+        while i < n {
+            let t = dot_u8_tile::<M, 1>(w, [patch(i)]);
+            for (m, r) in t.iter().enumerate() {
+                let (o, lane) = (o0 + m, m * NR);
+                out[o * self.plane + self.p0 + i] = lanes.one(lane, r[0]);
+            }
+            i += 1;
         }
     }
 }
 
-/// One output row: the patches of its `os` positions.
-struct Rows<'a> {
-    b: &'a [u8],
-    rq: &'a [u8],
-    kk: usize,
-    patches: &'a [i16],
-    os: usize,
-    oy: usize,
+/// Lanes of one tile.
+const LANES: usize = MR * NR;
+
+/// The requantization of every lane of a tile: bias, `M`, `2^(shift - 1)` and shift.
+struct Lanes {
+    bias: [i64; LANES],
+    mul: [i64; LANES],
+    half: [i64; LANES],
+    shift: [i64; LANES],
 }
 
-impl Rows<'_> {
-    /// Channels `o0..o0 + M` (weights `wide`, `[M, kk]`) at every position of the row, `NR`
-    /// positions per tile.
+impl Lanes {
+    /// Lane `k` requantizes output channel `channel(k)` (unused lanes repeat a valid one).
     #[inline(always)]
-    fn run<const M: usize>(&self, wide: &[i16], o0: usize, out: &mut [u8]) {
-        let (kk, os) = (self.kk, self.os);
-        let w: [&[i16]; M] = core::array::from_fn(|m| &wide[m * kk..(m + 1) * kk]);
-        let patch = |ox: usize| &self.patches[ox * kk..(ox + 1) * kk];
-        let mut store = |ox: usize, r: &[i32], m: usize| {
-            let o = o0 + m;
-            let (mul, shift) = requant_row(self.rq, o);
-            let bias = i32_at(self.b, o) as i64;
-            let at = (o * os + self.oy) * os + ox;
-            for (n, &acc) in r.iter().enumerate() {
-                out[at + n] = requant(acc as i64 + bias, mul, shift).clamp(0, 255) as u8;
-            }
-        };
-        let mut ox = 0;
-        while ox + NR <= os {
-            let t = dot_tile::<M, NR>(w, core::array::from_fn(|n| patch(ox + n)));
-            for (m, r) in t.iter().enumerate() {
-                store(ox, r, m);
-            }
-            ox += NR;
+    fn new(band: &Band<'_>, channel: impl Fn(usize) -> usize) -> Lanes {
+        let oc = band.b.len() / 4;
+        let of = |k: usize| channel(k).min(oc - 1);
+        Lanes {
+            bias: core::array::from_fn(|k| i32_at(band.b, of(k)) as i64),
+            mul: core::array::from_fn(|k| requant_row(band.rq, of(k)).0 as i64),
+            half: core::array::from_fn(|k| 1i64 << (requant_row(band.rq, of(k)).1 - 1)),
+            shift: core::array::from_fn(|k| requant_row(band.rq, of(k)).1 as i64),
         }
-        while ox < os {
-            let t = dot_tile::<M, 1>(w, [patch(ox)]);
-            for (m, r) in t.iter().enumerate() {
-                store(ox, r, m);
-            }
-            ox += 1;
+    }
+
+    /// `requant(acc[k] + bias, M, shift).clamp(0, 255)` in every lane, branch-free in `i64`
+    /// lanes (it compiles to vector code): a negative product rounds to at most 0, which the
+    /// clamp makes 0, so `max(product, 0)` first gives the same result and only one rounding
+    /// case remains.
+    #[inline(always)]
+    fn requant_relu(&self, acc: &[i32; LANES]) -> [u8; LANES] {
+        let mut out = [0u8; LANES];
+        for k in 0..LANES {
+            let a = (acc[k] as i64 + self.bias[k]).clamp(i32::MIN as i64, i32::MAX as i64);
+            let v = (a * self.mul[k]).max(0);
+            out[k] = ((v + self.half[k]) >> self.shift[k]).min(255) as u8;
         }
+        out
+    }
+
+    /// Lane `k`'s requantization of one sum.
+    #[inline(always)]
+    fn one(&self, k: usize, acc: i32) -> u8 {
+        requant(
+            acc as i64 + self.bias[k],
+            self.mul[k] as i32,
+            self.shift[k] as u32,
+        )
+        .clamp(0, 255) as u8
     }
 }
 
@@ -332,6 +412,57 @@ mod tests {
     }
 
     #[test]
+    fn lane_requantization_equals_requant_then_clamp() {
+        let mut rng = Rng::seed(5);
+        let edges = [
+            i32::MIN,
+            i32::MIN + 1,
+            -1,
+            0,
+            1,
+            255,
+            65535,
+            i32::MAX - 1,
+            i32::MAX,
+        ];
+        let b: Vec<u8> = [i32::MAX, i32::MIN, -7, 0]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let rq: Vec<u8> = [(0, 1), (i32::MAX, 62), (1 << 30, 31), (12345, 20)]
+            .iter()
+            .flat_map(|&(m, s): &(i32, i32)| [m.to_le_bytes(), s.to_le_bytes()])
+            .flatten()
+            .collect();
+        let band = Band {
+            w: &[],
+            b: &b,
+            rq: &rq,
+            kk: 1,
+            patches: &[],
+            plane: 0,
+            p0: 0,
+        };
+        let lanes = Lanes::new(&band, |k| k / NR);
+        for round in 0..200 {
+            let acc: [i32; LANES] = core::array::from_fn(|k| {
+                if round < edges.len() {
+                    edges[(round + k) % edges.len()]
+                } else {
+                    rng.next_u64() as i32 >> (k % 24)
+                }
+            });
+            let got = lanes.requant_relu(&acc);
+            for k in 0..LANES {
+                let (m, s) = requant_row(&rq, k / NR);
+                let want = requant(acc[k] as i64 + i32_at(&b, k / NR) as i64, m, s).clamp(0, 255);
+                assert_eq!(got[k] as i64, want, "lane {k}, acc {}", acc[k]);
+                assert_eq!(lanes.one(k, acc[k]), got[k]);
+            }
+        }
+    }
+
+    #[test]
     fn conv_equals_the_integer_reference_with_padding_and_from_a_scene_window() {
         let mut rng = Rng::seed(12);
         let layer = ConvLayer {
@@ -376,7 +507,6 @@ mod tests {
             "a test that exercises the range"
         );
         let os = layer.out_size(side);
-        let mut patches = vec![0x5A5Ai16; os * 48];
         let mut wide = vec![0x5A5Ai16; 6 * 48];
         let mut planes = vec![7u8; 3 * side * side];
         window_to_chw(
@@ -391,29 +521,33 @@ mod tests {
             &mut planes,
         );
         assert_eq!(planes, chw);
-        for input in [
-            Input::Chw { data: &chw, side },
-            Input::Hwc {
-                pixels: &pixels,
-                width,
-                height,
-                x0,
-                y0,
-                side,
-            },
-        ] {
-            let mut out = vec![0x55u8; expected.len()];
-            conv2d_relu_q8(
-                &layer,
-                &input,
-                &wb,
-                &bb,
-                &rb,
-                &mut wide,
-                &mut patches,
-                &mut out,
-            );
-            assert_eq!(out, expected);
+        // The layout's scratch (bands of two output rows), and bands that end mid-row.
+        for scratch in [os * 48, os * 48 + 100] {
+            let mut patches = vec![0x5A5Ai16; scratch];
+            for input in [
+                Input::Chw { data: &chw, side },
+                Input::Hwc {
+                    pixels: &pixels,
+                    width,
+                    height,
+                    x0,
+                    y0,
+                    side,
+                },
+            ] {
+                let mut out = vec![0x55u8; expected.len()];
+                conv2d_relu_q8(
+                    &layer,
+                    &input,
+                    &wb,
+                    &bb,
+                    &rb,
+                    &mut wide,
+                    &mut patches,
+                    &mut out,
+                );
+                assert_eq!(out, expected);
+            }
         }
     }
 }

@@ -1,13 +1,16 @@
-//! Integer dot products, the inner loop of every q8 layer: `i16` activations (8-bit values
-//! widened once, or the Q15 state) against `i8` weight rows ([`dot_rows`]) or against weight
-//! rows widened to `i16` ([`dot_tile`], the convolutions' GEMM tile). Sums are exact in `i32`
-//! for every layer the loader accepts, so every path gives the same bits.
+//! Integer dot products, the inner loop of every q8 layer: `i8` weight rows against `i16`
+//! activations (8-bit values widened once, or the Q15 state; [`dot_rows`]) or against `u8`
+//! activation rows ([`dot_u8_tile`], the convolutions' GEMM tile, reading the weights and the
+//! im2col patches as they are). Sums are exact in `i32` for every layer the loader accepts, so
+//! every path gives the same bits.
 //!
 //! On x86_64, SSE2 (always present there) runs `pmaddwd`: eight `i16` products summed in
 //! pairs into four `i32` lanes per instruction (`sse2`); a build with AVX2 or AVX-512BW enabled
-//! (`-C target-cpu=native` on this machine) runs its 256- or 512-bit form (`avx2`, `avx512`);
-//! elsewhere a portable loop in fixed lanes. The shared test checks the path a build runs and
-//! the portable one against the scalar reference, for equality.
+//! runs its 256- or 512-bit form (`avx2`, `avx512`), and one with AVX-512 VNNI as well
+//! (`-C target-cpu=native` on this machine) runs the `u8 x i8` tile with `vpdpbusd`: 64
+//! products summed in fours into sixteen `i32` lanes per instruction, no widening. Elsewhere a
+//! portable loop in fixed lanes. The shared test checks the path a build runs and the portable
+//! one against the scalar reference, for equality.
 
 /// Elements per block: one 128-bit vector of `i16`.
 const B: usize = 8;
@@ -41,16 +44,16 @@ pub(crate) fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
     }
 }
 
-/// The `MR x NR` dot products of the `i16` rows `w` with the `i16` rows `x` (all `x[0].len()`
-/// long).
+/// The `MR x NR` dot products of the `i8` weight rows `w` with the `u8` rows `x` (all
+/// `x[0].len()` long; each weight row at least that long).
 #[inline(always)]
-pub(crate) fn dot_tile<const MR: usize, const NR: usize>(
-    w: [&[i16]; MR],
-    x: [&[i16]; NR],
+pub(crate) fn dot_u8_tile<const MR: usize, const NR: usize>(
+    w: [&[i8]; MR],
+    x: [&[u8]; NR],
 ) -> [[i32; NR]; MR] {
     #[cfg(all(target_arch = "x86_64", target_feature = "avx512bw"))]
     {
-        avx512::dot_tile(w, x)
+        avx512::dot_u8_tile(w, x)
     }
     #[cfg(all(
         target_arch = "x86_64",
@@ -58,7 +61,7 @@ pub(crate) fn dot_tile<const MR: usize, const NR: usize>(
         not(target_feature = "avx512bw")
     ))]
     {
-        avx2::dot_tile(w, x)
+        avx2::dot_u8_tile(w, x)
     }
     #[cfg(all(
         target_arch = "x86_64",
@@ -66,11 +69,43 @@ pub(crate) fn dot_tile<const MR: usize, const NR: usize>(
         not(target_feature = "avx2")
     ))]
     {
-        sse2::dot_tile(w, x)
+        sse2::dot_u8_tile(w, x)
     }
     #[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
     {
-        dot_tile_portable(w, x)
+        dot_u8_tile_portable(w, x)
+    }
+}
+
+/// The shape checks of every [`dot_u8_tile`] path: the common length of `x`'s rows.
+#[inline(always)]
+fn tile_len<const MR: usize, const NR: usize>(w: &[&[i8]; MR], x: &[&[u8]; NR]) -> usize {
+    let len = x[0].len();
+    for r in x {
+        assert!(r.len() == len, "tile rows of unequal length");
+    }
+    for r in w {
+        assert!(r.len() >= len, "weight row shorter than x");
+    }
+    len
+}
+
+/// The products of `k in from..len`, one at a time (the tails of the vector paths).
+#[inline(always)]
+#[allow(dead_code)]
+fn tile_tail<const MR: usize, const NR: usize>(
+    w: &[&[i8]; MR],
+    x: &[&[u8]; NR],
+    from: usize,
+    out: &mut [[i32; NR]; MR],
+) {
+    let len = x[0].len();
+    for m in 0..MR {
+        for n in 0..NR {
+            for k in from..len {
+                out[m][n] += w[m][k] as i32 * x[n][k] as i32;
+            }
+        }
     }
 }
 
@@ -99,14 +134,14 @@ pub(crate) fn dot_rows_portable<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i3
     out
 }
 
-/// Portable [`dot_tile`].
+/// Portable [`dot_u8_tile`].
 #[inline(always)]
 #[allow(dead_code)]
-pub(crate) fn dot_tile_portable<const MR: usize, const NR: usize>(
-    w: [&[i16]; MR],
-    x: [&[i16]; NR],
+pub(crate) fn dot_u8_tile_portable<const MR: usize, const NR: usize>(
+    w: [&[i8]; MR],
+    x: [&[u8]; NR],
 ) -> [[i32; NR]; MR] {
-    let len = x[0].len();
+    let len = tile_len(&w, &x);
     let whole = len / B * B;
     let mut acc = [[[0i32; B]; NR]; MR];
     for blk in 0..whole / B {
@@ -124,11 +159,9 @@ pub(crate) fn dot_tile_portable<const MR: usize, const NR: usize>(
     for m in 0..MR {
         for n in 0..NR {
             out[m][n] = acc[m][n].iter().sum();
-            for i in whole..len {
-                out[m][n] += w[m][i] as i32 * x[n][i] as i32;
-            }
         }
     }
+    tile_tail(&w, &x, whole, &mut out);
     out
 }
 
@@ -216,30 +249,25 @@ mod sse2 {
     }
 
     #[inline(always)]
-    pub(super) fn dot_tile<const MR: usize, const NR: usize>(
-        w: [&[i16]; MR],
-        x: [&[i16]; NR],
+    pub(super) fn dot_u8_tile<const MR: usize, const NR: usize>(
+        w: [&[i8]; MR],
+        x: [&[u8]; NR],
     ) -> [[i32; NR]; MR] {
-        let len = x[0].len();
-        for r in &x {
-            assert!(r.len() == len, "tile rows of unequal length");
-        }
-        for r in &w {
-            assert!(r.len() >= len, "weight row shorter than x");
-        }
+        let len = super::tile_len(&w, &x);
         let whole = len / B * B;
         // SAFETY: zeroing needs no memory access.
         let mut acc = [[unsafe { _mm_setzero_si128() }; NR]; MR];
         let mut i = 0;
         while i < whole {
-            // SAFETY: `i + 8 <= whole <= len`, and every row holds `len` elements (asserted).
+            // SAFETY: `i + 8 <= whole <= len`, and every row holds `len` elements (checked).
             unsafe {
                 let mut xv = [_mm_setzero_si128(); NR];
                 for n in 0..NR {
-                    xv[n] = load_i16x8(x[n].as_ptr().add(i));
+                    let v = _mm_loadl_epi64(x[n].as_ptr().add(i) as *const __m128i);
+                    xv[n] = _mm_unpacklo_epi8(v, _mm_setzero_si128());
                 }
                 for m in 0..MR {
-                    let wv = load_i16x8(w[m].as_ptr().add(i));
+                    let wv = load_i8x8(w[m].as_ptr().add(i));
                     for n in 0..NR {
                         acc[m][n] = _mm_add_epi32(acc[m][n], _mm_madd_epi16(wv, xv[n]));
                     }
@@ -251,11 +279,9 @@ mod sse2 {
         for m in 0..MR {
             for n in 0..NR {
                 out[m][n] = hsum(acc[m][n]);
-                for k in whole..len {
-                    out[m][n] += w[m][k] as i32 * x[n][k] as i32;
-                }
             }
         }
+        super::tile_tail(&w, &x, whole, &mut out);
         out
     }
 }
@@ -314,31 +340,27 @@ mod avx2 {
     }
 
     #[inline(always)]
-    pub(super) fn dot_tile<const MR: usize, const NR: usize>(
-        w: [&[i16]; MR],
-        x: [&[i16]; NR],
+    pub(super) fn dot_u8_tile<const MR: usize, const NR: usize>(
+        w: [&[i8]; MR],
+        x: [&[u8]; NR],
     ) -> [[i32; NR]; MR] {
-        let len = x[0].len();
-        for r in &x {
-            assert!(r.len() == len, "tile rows of unequal length");
-        }
-        for r in &w {
-            assert!(r.len() >= len, "weight row shorter than x");
-        }
+        let len = super::tile_len(&w, &x);
         let whole = len / V * V;
         // SAFETY: zeroing needs no memory access.
         let mut acc = [[unsafe { _mm256_setzero_si256() }; NR]; MR];
         let mut i = 0;
         while i < whole {
-            // SAFETY: `i + 16 <= whole <= len`, and every row holds `len` elements (asserted);
+            // SAFETY: `i + 16 <= whole <= len`, and every row holds `len` elements (checked);
             // the loads are unaligned.
             unsafe {
                 let mut xv = [_mm256_setzero_si256(); NR];
                 for n in 0..NR {
-                    xv[n] = _mm256_loadu_si256(x[n].as_ptr().add(i) as *const __m256i);
+                    let v = _mm_loadu_si128(x[n].as_ptr().add(i) as *const __m128i);
+                    xv[n] = _mm256_cvtepu8_epi16(v);
                 }
                 for m in 0..MR {
-                    let wv = _mm256_loadu_si256(w[m].as_ptr().add(i) as *const __m256i);
+                    let wb = _mm_loadu_si128(w[m].as_ptr().add(i) as *const __m128i);
+                    let wv = _mm256_cvtepi8_epi16(wb);
                     for n in 0..NR {
                         acc[m][n] = _mm256_add_epi32(acc[m][n], _mm256_madd_epi16(wv, xv[n]));
                     }
@@ -350,11 +372,9 @@ mod avx2 {
         for m in 0..MR {
             for n in 0..NR {
                 out[m][n] = hsum(acc[m][n]);
-                for k in whole..len {
-                    out[m][n] += w[m][k] as i32 * x[n][k] as i32;
-                }
             }
         }
+        super::tile_tail(&w, &x, whole, &mut out);
         out
     }
 }
@@ -366,6 +386,22 @@ mod avx512 {
 
     /// Elements per block: one 512-bit vector of `i16`.
     const V: usize = 32;
+
+    /// `acc + pmaddwd(a, b)`: one `vpdpwssd` with VNNI.
+    #[inline(always)]
+    fn madd_add(acc: __m512i, a: __m512i, b: __m512i) -> __m512i {
+        // SAFETY: register arithmetic only.
+        unsafe {
+            #[cfg(target_feature = "avx512vnni")]
+            {
+                _mm512_dpwssd_epi32(acc, a, b)
+            }
+            #[cfg(not(target_feature = "avx512vnni"))]
+            {
+                _mm512_add_epi32(acc, _mm512_madd_epi16(a, b))
+            }
+        }
+    }
 
     #[inline(always)]
     fn hsum(v: __m512i) -> i32 {
@@ -393,7 +429,7 @@ mod avx512 {
                 for r in 0..R {
                     let wb = _mm256_loadu_si256(w[r].as_ptr().add(i) as *const __m256i);
                     let wv = _mm512_cvtepi8_epi16(wb);
-                    acc[r] = _mm512_add_epi32(acc[r], _mm512_madd_epi16(wv, xv));
+                    acc[r] = madd_add(acc[r], wv, xv);
                 }
             }
             i += V;
@@ -408,45 +444,108 @@ mod avx512 {
         out
     }
 
+    /// One block of [`dot_u8_tile`]: `acc += w . x` lane-wise over `V` (no VNNI: widened to
+    /// `i16`, `vpmaddwd`) or `2 V` bytes (VNNI: `vpdpbusd`, `u8 x i8` as they are), both with
+    /// `mask` selecting the valid bytes (the rest read as 0).
+    ///
+    /// # Safety
+    ///
+    /// The bytes `mask` selects at `w` and `x` are readable.
     #[inline(always)]
-    pub(super) fn dot_tile<const MR: usize, const NR: usize>(
-        w: [&[i16]; MR],
-        x: [&[i16]; NR],
+    unsafe fn block(acc: __m512i, w: *const i8, x: *const u8, mask: u64) -> __m512i {
+        // SAFETY: masked loads read only the selected bytes (the caller's guarantee).
+        unsafe {
+            #[cfg(target_feature = "avx512vnni")]
+            {
+                let xv = _mm512_maskz_loadu_epi8(mask, x as *const i8);
+                let wv = _mm512_maskz_loadu_epi8(mask, w);
+                _mm512_dpbusd_epi32(acc, xv, wv)
+            }
+            #[cfg(not(target_feature = "avx512vnni"))]
+            {
+                let xv = _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(mask as u32, x as *const i8));
+                let wv = _mm512_cvtepi8_epi16(_mm256_maskz_loadu_epi8(mask as u32, w));
+                madd_add(acc, wv, xv)
+            }
+        }
+    }
+
+    /// Bytes per [`block`].
+    const BLOCK: usize = if cfg!(target_feature = "avx512vnni") {
+        2 * V
+    } else {
+        V
+    };
+
+    /// The lane sums of 16 vectors, in their order, in one vector (a fixed tree: pairs of
+    /// 32-bit lanes, of 64-bit lanes, then of 128-bit lanes).
+    #[inline(always)]
+    fn reduce16(v: &[__m512i; 16]) -> __m512i {
+        // SAFETY: register shuffles and adds only.
+        unsafe {
+            let four = |a: __m512i, b: __m512i, c: __m512i, d: __m512i| {
+                let ab = _mm512_add_epi32(_mm512_unpacklo_epi32(a, b), _mm512_unpackhi_epi32(a, b));
+                let cd = _mm512_add_epi32(_mm512_unpacklo_epi32(c, d), _mm512_unpackhi_epi32(c, d));
+                // Per 128-bit lane: partial sums of a, b, c, d.
+                _mm512_add_epi32(_mm512_unpacklo_epi64(ab, cd), _mm512_unpackhi_epi64(ab, cd))
+            };
+            let q = [
+                four(v[0], v[1], v[2], v[3]),
+                four(v[4], v[5], v[6], v[7]),
+                four(v[8], v[9], v[10], v[11]),
+                four(v[12], v[13], v[14], v[15]),
+            ];
+            let pair = |a: __m512i, b: __m512i| {
+                _mm512_add_epi32(
+                    _mm512_shuffle_i64x2::<0b10_00_10_00>(a, b),
+                    _mm512_shuffle_i64x2::<0b11_01_11_01>(a, b),
+                )
+            };
+            pair(pair(q[0], q[1]), pair(q[2], q[3]))
+        }
+    }
+
+    #[inline(always)]
+    pub(super) fn dot_u8_tile<const MR: usize, const NR: usize>(
+        w: [&[i8]; MR],
+        x: [&[u8]; NR],
     ) -> [[i32; NR]; MR] {
-        let len = x[0].len();
-        for r in &x {
-            assert!(r.len() == len, "tile rows of unequal length");
-        }
-        for r in &w {
-            assert!(r.len() >= len, "weight row shorter than x");
-        }
-        let whole = len / V * V;
+        let len = super::tile_len(&w, &x);
         // SAFETY: zeroing needs no memory access.
         let mut acc = [[unsafe { _mm512_setzero_si512() }; NR]; MR];
         let mut i = 0;
-        while i < whole {
-            // SAFETY: `i + 32 <= whole <= len`, and every row holds `len` elements (asserted);
-            // the loads are unaligned.
+        while i < len {
+            let n_valid = (len - i).min(BLOCK);
+            let mask = if n_valid == 64 {
+                u64::MAX
+            } else {
+                (1u64 << n_valid) - 1
+            };
+            // SAFETY: the mask selects bytes `i..i + n_valid`, below `len`, and every row
+            // holds `len` elements (checked).
             unsafe {
-                let mut xv = [_mm512_setzero_si512(); NR];
-                for n in 0..NR {
-                    xv[n] = _mm512_loadu_si512(x[n].as_ptr().add(i) as *const __m512i);
-                }
                 for m in 0..MR {
-                    let wv = _mm512_loadu_si512(w[m].as_ptr().add(i) as *const __m512i);
                     for n in 0..NR {
-                        acc[m][n] = _mm512_add_epi32(acc[m][n], _mm512_madd_epi16(wv, xv[n]));
+                        acc[m][n] =
+                            block(acc[m][n], w[m].as_ptr().add(i), x[n].as_ptr().add(i), mask);
                     }
                 }
             }
-            i += V;
+            i += BLOCK;
         }
         let mut out = [[0i32; NR]; MR];
-        for m in 0..MR {
-            for n in 0..NR {
-                out[m][n] = hsum(acc[m][n]);
-                for k in whole..len {
-                    out[m][n] += w[m][k] as i32 * x[n][k] as i32;
+        if MR * NR == 16 {
+            let flat: [__m512i; 16] = core::array::from_fn(|k| acc[k / NR][k % NR]);
+            let mut sums = [0i32; 16];
+            // SAFETY: `sums` is 64 writable bytes; the store is unaligned.
+            unsafe { _mm512_storeu_si512(sums.as_mut_ptr() as *mut __m512i, reduce16(&flat)) };
+            for (k, s) in sums.iter().enumerate() {
+                out[k / NR][k % NR] = *s;
+            }
+        } else {
+            for m in 0..MR {
+                for n in 0..NR {
+                    out[m][n] = hsum(acc[m][n]);
                 }
             }
         }
@@ -470,7 +569,11 @@ mod tests {
     #[allow(clippy::needless_range_loop)] // (row, column) indices read clearer here.
     fn every_path_equals_the_scalar_reference_for_every_length_and_tile() {
         #[cfg(all(target_arch = "x86_64", target_feature = "avx512bw"))]
-        std::eprintln!("q8 dot: AVX-512BW path checked against the portable one and the reference");
+        std::eprintln!(
+            "q8 dot: AVX-512BW path (u8 tile: VNNI {}) checked against the portable one and the \
+             reference",
+            cfg!(target_feature = "avx512vnni")
+        );
         #[cfg(all(
             target_arch = "x86_64",
             target_feature = "avx2",
@@ -486,17 +589,15 @@ mod tests {
         #[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
         std::eprintln!("q8 dot: NO SIMD path on this target, the portable one only");
         let mut rng = Rng::seed(9);
-        for len in [0usize, 1, 7, 8, 9, 15, 16, 17, 31, 192, 577, 3136] {
+        for len in [
+            0usize, 1, 7, 8, 9, 15, 16, 17, 31, 63, 64, 65, 128, 192, 577, 3136,
+        ] {
             let w: Vec<Vec<i8>> = (0..4)
                 .map(|_| {
                     (0..len)
                         .map(|_| (rng.below(255) as i32 - 127) as i8)
                         .collect()
                 })
-                .collect();
-            let w16: Vec<Vec<i16>> = w
-                .iter()
-                .map(|r| r.iter().map(|&v| v as i16).collect())
                 .collect();
             let x: Vec<Vec<i16>> = (0..3)
                 .map(|_| {
@@ -526,15 +627,38 @@ mod tests {
                     assert_eq!(got[m], expect(m, n), "len {len}");
                 }
             }
-            let w16 = [&w16[0][..], &w16[1], &w16[2], &w16[3]];
-            let tile = dot_tile::<4, 3>(w16, xs);
-            assert_eq!(tile, dot_tile_portable::<4, 3>(w16, xs));
+            // u8 activations: every byte value, the extremes against the extreme weights.
+            let x8: Vec<Vec<u8>> = (0..4)
+                .map(|n| {
+                    (0..len)
+                        .map(|k| {
+                            if n == 3 {
+                                255
+                            } else {
+                                (x[n % 3][k] & 0xff) as u8
+                            }
+                        })
+                        .collect()
+                })
+                .collect();
+            let x8s = [&x8[0][..], &x8[1], &x8[2], &x8[3]];
+            let expect8 = |m: usize, n: usize| dot_ref(&wide(&w[m]), &wide(&x8[n]));
+            let tile = dot_u8_tile::<4, 4>(rows, x8s);
+            assert_eq!(tile, dot_u8_tile_portable::<4, 4>(rows, x8s));
             for m in 0..4 {
-                for n in 0..3 {
-                    assert_eq!(tile[m][n], expect(m, n), "len {len}");
+                for n in 0..4 {
+                    assert_eq!(tile[m][n], expect8(m, n), "len {len}");
                 }
             }
-            assert_eq!(dot_tile::<1, 1>([w16[1]], [xs[2]])[0][0], expect(1, 2));
+            let tile = dot_u8_tile::<4, 1>(rows, [x8s[3]]);
+            assert_eq!(tile, dot_u8_tile_portable::<4, 1>(rows, [x8s[3]]));
+            for m in 0..4 {
+                assert_eq!(tile[m][0], expect8(m, 3), "len {len}");
+            }
+            assert_eq!(
+                dot_u8_tile::<1, 1>([rows[1]], [x8s[2]])[0][0],
+                expect8(1, 2)
+            );
         }
     }
 }
