@@ -323,15 +323,11 @@ pub(crate) fn forward(
         &odd[..flat_len]
     };
     let fc = &mut fc[..feature_dim];
-    let flat16 = &mut patches[..flat_len];
-    for (d, &v) in flat16.iter_mut().zip(flat) {
-        *d = v as i16;
-    }
     linear_q8(
         w.fc_w.bytes(),
         w.fc_b.bytes(),
         w.q8.fc_rq.bytes(),
-        flat16,
+        flat,
         fc,
         (0, FC_OUT_MAX as i64),
     );

@@ -1,15 +1,36 @@
 //! Linear layers `y = requant(W x + b)` with `i8` weights `[out, in]`, clamped to a range.
 
-use super::dot::dot_rows;
+use super::dot::{dot_rows, dot_u8_tile};
 use super::{as_i8, i32_at, requant, requant_row};
+
+/// An input of a linear layer: `i16` (the Q15 state, widened values) or `u8` (the last
+/// convolution's output, read as it is by the `u8 x i8` kernels).
+pub(crate) trait LinearInput: Copy {
+    /// `R` dot products of the `i8` rows `w` with `x`.
+    fn dot<const R: usize>(w: [&[i8]; R], x: &[Self]) -> [i32; R];
+}
+
+impl LinearInput for i16 {
+    #[inline(always)]
+    fn dot<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
+        dot_rows(w, x)
+    }
+}
+
+impl LinearInput for u8 {
+    #[inline(always)]
+    fn dot<const R: usize>(w: [&[i8]; R], x: &[u8]) -> [i32; R] {
+        dot_u8_tile::<R, 1>(w, [x]).map(|r| r[0])
+    }
+}
 
 /// `y[r] = clamp(requant(W[r] . x + b[r]), lo, hi)`: `w` I8 `[y.len(), x.len()]`, `b` I32,
 /// `rq` I32 `[y.len(), 2]` (file bytes); four rows per pass share each load of `x`.
-pub(crate) fn linear_q8(
+pub(crate) fn linear_q8<X: LinearInput>(
     w: &[u8],
     b: &[u8],
     rq: &[u8],
-    x: &[i16],
+    x: &[X],
     y: &mut [i32],
     (lo, hi): (i64, i64),
 ) {
@@ -21,14 +42,14 @@ pub(crate) fn linear_q8(
     };
     let mut r = 0;
     while r + 4 <= y.len() {
-        let acc = dot_rows([row(r), row(r + 1), row(r + 2), row(r + 3)], x);
+        let acc = X::dot([row(r), row(r + 1), row(r + 2), row(r + 3)], x);
         for (k, &a) in acc.iter().enumerate() {
             y[r + k] = out(r + k, a);
         }
         r += 4;
     }
     while r < y.len() {
-        y[r] = out(r, dot_rows([row(r)], x)[0]);
+        y[r] = out(r, X::dot([row(r)], x)[0]);
         r += 1;
     }
 }
@@ -50,8 +71,11 @@ mod tests {
         rq[8..12].copy_from_slice(&(3i32 << 29).to_le_bytes());
         rq[12..].copy_from_slice(&30i32.to_le_bytes());
         let mut y = [0i32; 2];
-        linear_q8(&w, &b, &rq, &[10, 20], &mut y, (0, 40));
+        linear_q8(&w, &b, &rq, &[10i16, 20], &mut y, (0, 40));
         assert_eq!(y, [15, 40]);
+        let mut y8 = [0i32; 2];
+        linear_q8(&w, &b, &rq, &[10u8, 20], &mut y8, (0, 40));
+        assert_eq!(y8, y);
         assert_eq!(dot_ref(&[2, -3], &[10, 20]), -40);
     }
 }
