@@ -15,9 +15,19 @@
 //! done
 //! ```
 //!
-//! and the same for a variant with context (`tiny-cawm-*`: the core infers `c_task` from each
-//! episode's first glimpse), from `--variant cawm --out runs/golden-tiny-cawm`, files
-//! `runs/tiny-cawm-$p.safetensors`.
+//! and the same for each variant with context, `V` in `cawm oracle noise` (files `tiny-V-*`;
+//! episodes start as `cawm_export::golden` documents: `cawm` infers `c_task` from the first
+//! glimpse, `oracle` embeds the stored task, `noise` draws from one seeded `Rng`):
+//!
+//! ```sh
+//! for v in cawm oracle noise; do
+//!   cargo run --release -p cawm-trainer -- train --preset tiny --variant $v --episodes 64 --seed 0 --out runs/golden-tiny-$v --quiet
+//!   for p in f32 f16 q8; do
+//!     cargo run --release -p cawm-export -- export --run runs/golden-tiny-$v --precision $p --out runs/tiny-$v-$p.safetensors
+//!     cargo run --release -p cawm-export -- golden --weights runs/tiny-$v-$p.safetensors --out core/tests/golden
+//!   done
+//! done
+//! ```
 
 use std::path::PathBuf;
 
@@ -82,8 +92,8 @@ fn golden_vectors_are_reproduced() {
         .filter(|p| p.to_string_lossy().ends_with(".golden.safetensors"))
         .collect();
     files.sort();
+    // (variant, precision) of every set checked.
     let mut checked = Vec::new();
-    let mut checked_variants = Vec::new();
     for path in &files {
         let bytes = std::fs::read(path).unwrap();
         let golden = SafeTensors::deserialize(&bytes).unwrap();
@@ -156,17 +166,15 @@ fn golden_vectors_are_reproduced() {
                 path.display()
             );
         }
-        checked.push(meta["precision"].clone());
-        checked_variants.push(weights.arch().variant.name().to_string());
+        checked.push((weights.arch().variant, weights.precision()));
     }
-    assert!(
-        checked.iter().any(|p| p == "f32"),
-        "no f32 golden vectors checked in {}: {files:?}",
-        golden_dir().display()
-    );
-    assert!(
-        checked_variants.iter().any(|v| v == "cawm"),
-        "no golden vectors of a variant with context (cawm) in {}",
-        golden_dir().display()
-    );
+    for variant in Variant::ALL {
+        for precision in Precision::ALL {
+            assert!(
+                checked.contains(&(variant, precision)),
+                "no {variant} {precision} golden vectors checked in {}: {files:?}",
+                golden_dir().display()
+            );
+        }
+    }
 }
