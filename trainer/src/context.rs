@@ -755,9 +755,10 @@ mod tests {
         let mut cfg = TrainConfig::new(Preset::Tiny, Variant::Cawm);
         cfg.dino_num_prototypes = 8;
         let device = Device::default().autodiff();
-        device.seed(1);
         let arch = ModelArch::new(Preset::Tiny, Variant::Cawm);
-        let ContextLearner::Dino(d) = ContextLearner::new(&arch, &cfg, 2, &device) else {
+        let learner =
+            crate::nn::init::seeded(&device, 1, || ContextLearner::new(&arch, &cfg, 2, &device));
+        let ContextLearner::Dino(d) = learner else {
             panic!("cawm has a DINO module")
         };
         (cfg, *d)
@@ -944,13 +945,14 @@ mod tests {
     fn encoder_weights_load_from_a_safetensors_file() {
         let (_, mut d) = tiny_dino();
         let device = Device::default().autodiff();
-        device.seed(9);
         let arch = ModelArch::new(Preset::Tiny, Variant::Cawm)
             .context()
             .unwrap();
-        let other = DinoNetConfig::new()
-            .with_num_prototypes(8)
-            .init(&arch, &device);
+        let other = crate::nn::init::seeded(&device, 9, || {
+            DinoNetConfig::new()
+                .with_num_prototypes(8)
+                .init(&arch, &device)
+        });
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("ctx.safetensors");
         let mut store = SafetensorsStore::from_file(&path).skip_enum_variants(true);
@@ -967,7 +969,7 @@ mod tests {
         let small = ModelArch::new(Preset::Small, Variant::Cawm)
             .context()
             .unwrap();
-        let wrong = DinoNetConfig::new().init(&small, &device);
+        let wrong = crate::nn::init::drawing(|| DinoNetConfig::new().init(&small, &device));
         let bad = dir.path().join("wrong.safetensors");
         wrong
             .encoder

@@ -261,11 +261,14 @@ mod tests {
     #[test]
     fn a_few_adamw_steps_lower_the_loss_on_a_fixed_batch() {
         let device = Device::default().autodiff();
-        device.seed(7);
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
-        let mut agent = init_agent(&arch, &device);
         let (b, t) = (2, 4);
-        let obs = Tensor::<5>::random([b, t, 3, 84, 84], Distribution::Uniform(0.0, 1.0), &device);
+        let (mut agent, obs) = crate::nn::init::seeded(&device, 7, || {
+            let agent = init_agent(&arch, &device);
+            let obs =
+                Tensor::<5>::random([b, t, 3, 84, 84], Distribution::Uniform(0.0, 1.0), &device);
+            (agent, obs)
+        });
         let mut prev = [[START_TOKEN as i64; 4]; 2];
         prev[0][1] = 3;
         prev[0][2] = 40;

@@ -164,14 +164,16 @@ mod tests {
     use cawm_core::model::{Preset, START_TOKEN, Variant};
 
     fn obs(b: usize, t: usize, device: &Device) -> Tensor<5> {
-        Tensor::random([b, t, 3, 84, 84], Distribution::Uniform(0.0, 1.0), device)
+        crate::nn::init::drawing(|| {
+            Tensor::random([b, t, 3, 84, 84], Distribution::Uniform(0.0, 1.0), device)
+        })
     }
 
     #[test]
     fn every_tiny_module_has_the_documented_shapes() {
         let device = Device::default();
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
-        let agent = init_agent(&arch, &device);
+        let agent = crate::nn::init::drawing(|| init_agent(&arch, &device));
         let (b, t) = (2, 3);
         assert_eq!(
             agent
@@ -197,9 +199,11 @@ mod tests {
     fn a_context_variant_takes_the_context_input() {
         let device = Device::default();
         let arch = ModelArch::new(Preset::Tiny, Variant::Noise);
-        let agent = init_agent(&arch, &device);
+        let agent = crate::nn::init::drawing(|| init_agent(&arch, &device));
         assert_eq!(agent.lstm.w_ih.val().dims(), [32 + 16 + 32, 4 * 32]);
-        let ctx = Tensor::<3>::random([1, 2, 32], Distribution::Default, &device);
+        let ctx = crate::nn::init::drawing(|| {
+            Tensor::<3>::random([1, 2, 32], Distribution::Default, &device)
+        });
         let prev = Tensor::<2, Int>::full([1, 2], START_TOKEN as i64, &device);
         let (out, _) = agent.forward(
             obs(1, 2, &device),
@@ -214,13 +218,15 @@ mod tests {
     #[test]
     fn resnet18_pools_84x84_to_512() {
         let device = Device::default();
-        let net = ResNet18Config::new().init(&device);
+        let net = crate::nn::init::drawing(|| ResNet18Config::new().init(&device));
         assert_eq!(
             net.layers.iter().map(Vec::len).collect::<Vec<_>>(),
             [2, 2, 2, 2]
         );
         assert!(net.layers[0][0].down.is_none() && net.layers[1][0].down.is_some());
-        let x = Tensor::<4>::random([1, 3, 84, 84], Distribution::Default, &device);
+        let x = crate::nn::init::drawing(|| {
+            Tensor::<4>::random([1, 3, 84, 84], Distribution::Default, &device)
+        });
         assert_eq!(net.forward(x).dims(), [1, 512]);
     }
 
@@ -230,7 +236,7 @@ mod tests {
         let device = Device::default();
         for preset in [Preset::Tiny, Preset::Small] {
             let arch = ModelArch::new(preset, Variant::Byol);
-            let agent = init_agent(&arch, &device);
+            let agent = crate::nn::init::drawing(|| init_agent(&arch, &device));
             // The actor's factored terms (2 x [hidden, 9]) are folded into `policy.actor.w` at
             // export, so they are the only trainer-only weights.
             let factored = 2 * 9 * arch.lstm.hidden;
@@ -245,13 +251,15 @@ mod tests {
     #[test]
     fn the_world_model_loss_trains_with_an_ema_target() {
         let device = Device::default().autodiff();
-        device.seed(3);
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
-        let mut agent = init_agent(&arch, &device);
-        let target = ema_copy(
-            EncoderConfig::from_arch(&arch.encoder, arch.obs_size).init(&device),
-            &agent.encoder,
-        );
+        let (mut agent, target) = crate::nn::init::seeded(&device, 3, || {
+            let agent = init_agent(&arch, &device);
+            let target = ema_copy(
+                EncoderConfig::from_arch(&arch.encoder, arch.obs_size).init(&device),
+                &agent.encoder,
+            );
+            (agent, target)
+        });
         let (b, t, k) = (2, 5, arch.horizon);
         let o = obs(b, t, &device);
         let prev = Tensor::<2, Int>::from_ints([[81, 3, 4, 5, 6], [81, 7, 8, 81, 9]], &device);

@@ -284,10 +284,14 @@ mod tests {
         let device = Device::default();
         for preset in [Preset::Tiny, Preset::Small] {
             let arch = ContextArch::new(preset);
-            let net = DinoNetConfig::new()
-                .with_num_prototypes(10)
-                .init(&arch, &device);
-            let x = Tensor::<4>::random([3, 3, 84, 84], Distribution::Uniform(0.0, 1.0), &device);
+            let net = crate::nn::init::drawing(|| {
+                DinoNetConfig::new()
+                    .with_num_prototypes(10)
+                    .init(&arch, &device)
+            });
+            let x = crate::nn::init::drawing(|| {
+                Tensor::<4>::random([3, 3, 84, 84], Distribution::Uniform(0.0, 1.0), &device)
+            });
             let (p, l) = net.forward(x);
             assert_eq!(p.dims(), [3, arch.context_dim()]);
             assert_eq!(l.dims(), [3, 10]);
@@ -300,10 +304,12 @@ mod tests {
     fn the_paper_net_pools_resnet18_to_512_and_projects_512_1024_1024() {
         let device = Device::default();
         let arch = ContextArch::new(Preset::Paper);
-        let net = DinoNetConfig::new().init(&arch, &device);
+        let net = crate::nn::init::drawing(|| DinoNetConfig::new().init(&arch, &device));
         assert_eq!(net.projector.fc0.weight.val().dims(), [512, 1024]);
         assert_eq!(net.projector.fc1.weight.val().dims(), [1024, 1024]);
-        let x = Tensor::<4>::random([2, 3, 84, 84], Distribution::Uniform(0.0, 1.0), &device);
+        let x = crate::nn::init::drawing(|| {
+            Tensor::<4>::random([2, 3, 84, 84], Distribution::Uniform(0.0, 1.0), &device)
+        });
         let (p, l) = net.forward(x);
         assert_eq!((p.dims(), l.dims()), ([2, 512], [2, 64]));
     }

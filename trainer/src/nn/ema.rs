@@ -99,14 +99,17 @@ mod tests {
     #[test]
     fn target_gets_no_gradient_and_follows_the_ema() {
         let device = Device::default().autodiff();
-        let online = LinearConfig::new(3, 2).init(&device);
-        let target = ema_copy(LinearConfig::new(3, 2).init(&device), &online);
+        let online = crate::nn::init::drawing(|| LinearConfig::new(3, 2).init(&device));
+        let target =
+            crate::nn::init::drawing(|| ema_copy(LinearConfig::new(3, 2).init(&device), &online));
         assert_eq!(weight(&online), weight(&target));
         assert!(!target.weight.val().is_require_grad());
         assert_ne!(target.weight.id, online.weight.id);
 
         // A loss through both: only the online module has gradients.
-        let x = Tensor::<2>::random([4, 3], Distribution::Default, &device);
+        let x = crate::nn::init::drawing(|| {
+            Tensor::<2>::random([4, 3], Distribution::Default, &device)
+        });
         let loss = (online.forward(x.clone()) - target.forward(x))
             .powi_scalar(2)
             .sum();

@@ -149,8 +149,10 @@ mod tests {
     #[test]
     fn the_dense_actor_gives_the_factored_logits() {
         let device = Device::default();
-        let heads = PolicyHeadsConfig::new(6).init(&device);
-        let b = Tensor::<2>::random([3, 6], Distribution::Default, &device);
+        let heads = crate::nn::init::drawing(|| PolicyHeadsConfig::new(6).init(&device));
+        let b = crate::nn::init::drawing(|| {
+            Tensor::<2>::random([3, 6], Distribution::Default, &device)
+        });
         let logits = crate::rollout::to_vec(heads.logits(b.clone()));
         let (w, bias) = heads.dense_actor();
         let x = crate::rollout::to_vec(b);

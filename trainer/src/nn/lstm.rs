@@ -209,14 +209,16 @@ mod tests {
     use burn::tensor::TensorData;
 
     fn lstm(device: &Device) -> FusedLstm {
-        FusedLstmConfig::new(3, 4).init(device)
+        crate::nn::init::drawing(|| FusedLstmConfig::new(3, 4).init(device))
     }
 
     #[test]
     fn shapes_follow_the_docs() {
         let device = Device::default();
         let cell = lstm(&device);
-        let x = Tensor::<3>::random([2, 5, 3], Distribution::Default, &device);
+        let x = crate::nn::init::drawing(|| {
+            Tensor::<3>::random([2, 5, 3], Distribution::Default, &device)
+        });
         let (seq, state) = cell.forward_sequence(x, None, None);
         assert_eq!(seq.h.dims(), [2, 5, 4]);
         assert_eq!(seq.c.dims(), [2, 5, 4]);
@@ -252,7 +254,9 @@ mod tests {
     fn episode_start_resets_the_state_before_the_step() {
         let device = Device::default();
         let cell = lstm(&device);
-        let x = Tensor::<3>::random([2, 6, 3], Distribution::Default, &device);
+        let x = crate::nn::init::drawing(|| {
+            Tensor::<3>::random([2, 6, 3], Distribution::Default, &device)
+        });
         let carried = LstmState {
             h: Tensor::ones([2, 4], &device),
             c: Tensor::ones([2, 4], &device),
@@ -289,7 +293,9 @@ mod tests {
     fn a_start_at_step_zero_ignores_the_given_state() {
         let device = Device::default();
         let cell = lstm(&device);
-        let x = Tensor::<3>::random([1, 2, 3], Distribution::Default, &device);
+        let x = crate::nn::init::drawing(|| {
+            Tensor::<3>::random([1, 2, 3], Distribution::Default, &device)
+        });
         let carried = LstmState {
             h: Tensor::ones([1, 4], &device),
             c: Tensor::ones([1, 4], &device),

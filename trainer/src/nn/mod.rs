@@ -14,6 +14,7 @@ pub mod context;
 pub mod ema;
 pub mod encoder;
 pub mod heads;
+pub mod init;
 pub mod lstm;
 pub mod resnet;
 pub mod world_model;
