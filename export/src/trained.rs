@@ -4,13 +4,11 @@
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
-use burn::tensor::Device;
 use cawm_core::assets::TaskSet;
-use cawm_core::model::{ModelArch, ORACLE_TABLE_ROWS};
+use cawm_core::model::ModelArch;
 use cawm_trainer::config::TrainConfig;
-use cawm_trainer::context::{ContextLearner, InferenceContext};
+use cawm_trainer::context::InferenceContext;
 use cawm_trainer::nn::Agent;
-use cawm_trainer::run::{RunDir, decode_sections, unframe_checkpoint};
 
 use crate::ExportError;
 
@@ -35,8 +33,7 @@ impl Trained {
     /// Load a run folder (its newest checkpoint) or one checkpoint file
     /// (`RUN/checkpoints/ckpt-*.bin`); see `cawm_trainer::train::load_agent`.
     pub fn load(path: &Path) -> Result<Trained, ExportError> {
-        let (config, arch, agent) = cawm_trainer::train::load_agent(path)?;
-        let context = load_context(path, &config, &arch)?;
+        let (config, arch, agent, context) = cawm_trainer::train::load_agent(path)?;
         Ok(Trained {
             config,
             arch,
@@ -57,51 +54,6 @@ impl Trained {
             )
         })
     }
-}
-
-/// The context source of the checkpoint `load_agent` read (`InferenceContext::None` for
-/// `byol`). `load_agent` returns the agent only, so the checkpoint is found and its `context`
-/// section decoded again here, the way the trainer's `load_checkpoint` does.
-fn load_context(
-    path: &Path,
-    cfg: &TrainConfig,
-    arch: &ModelArch,
-) -> Result<InferenceContext, ExportError> {
-    if !arch.variant.has_context() {
-        return Ok(InferenceContext::None);
-    }
-    let run_err = |e| ExportError::Train(cawm_trainer::train::TrainError::Run(e));
-    let (ckpt, payload) = if path.is_file() {
-        let bytes = std::fs::read(path).map_err(|e| ExportError::file(path, e))?;
-        let payload = unframe_checkpoint(path, &bytes).map_err(run_err)?.to_vec();
-        (path.to_path_buf(), payload)
-    } else {
-        match RunDir::existing(path)
-            .and_then(|r| r.latest_checkpoint())
-            .map_err(run_err)?
-        {
-            Some((_, p, payload)) => (p, payload),
-            None => return Err(ExportError::file(path, "the run has no checkpoint yet")),
-        }
-    };
-    let sections = decode_sections(&ckpt, &payload).map_err(run_err)?;
-    let bytes = sections
-        .iter()
-        .find(|(n, _)| n == "context")
-        .map(|(_, b)| b.as_slice())
-        .ok_or_else(|| {
-            ExportError::file(
-                &ckpt,
-                format!("no `context` section for the {} variant", arch.variant),
-            )
-        })?;
-    // The trainer sizes the oracle's table with its own constant; the core's file format
-    // fixes it too (the tensor shape check refuses a mismatch, naming `context.oracle.w`).
-    let device = Device::default();
-    let learner = ContextLearner::new(arch, cfg, ORACLE_TABLE_ROWS, &device)
-        .from_bytes(&ckpt, bytes)
-        .map_err(|e| ExportError::file(&ckpt, format!("context: {e}")))?;
-    Ok(learner.inference(cfg))
 }
 
 #[cfg(test)]

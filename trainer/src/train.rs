@@ -1130,9 +1130,12 @@ fn load_checkpoint(
 
 /// The trained agent of a run folder (its newest checkpoint) or of one checkpoint file
 /// (`RUN/checkpoints/ckpt-*.bin`, with the run's `config.toml` two folders up), on a plain
-/// (inference) device, with the run's config and architecture: for the export tool. Every
-/// failure names the file and what was wrong.
-pub fn load_agent(path: &std::path::Path) -> Result<(TrainConfig, ModelArch, Agent), TrainError> {
+/// (inference) device, with the run's config and architecture, and the checkpoint's context
+/// source in inference mode as the run's evaluations use it (`InferenceContext::None` for
+/// `byol`): for the export tool. Every failure names the file and what was wrong.
+pub fn load_agent(
+    path: &std::path::Path,
+) -> Result<(TrainConfig, ModelArch, Agent, InferenceContext), TrainError> {
     let (root, ckpt) = if path.is_dir() {
         (path.to_path_buf(), None)
     } else if path.is_file() {
@@ -1175,7 +1178,8 @@ pub fn load_agent(path: &std::path::Path) -> Result<(TrainConfig, ModelArch, Age
         },
     };
     let (learner, _) = load_checkpoint(&path, &payload, &arch, &cfg, &Device::default())?;
-    Ok((cfg, arch, learner.agent))
+    let context = learner.context.inference(&cfg);
+    Ok((cfg, arch, learner.agent, context))
 }
 
 // --- the command line ------------------------------------------------------------------------
