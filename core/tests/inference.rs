@@ -6,7 +6,7 @@ use cawm_core::agent::{Agent, AgentError, workspace_len, workspace_len_for};
 use cawm_core::env::{Action, Cell, OBS_LEN, Scene, foveate};
 use cawm_core::model::{ModelArch, Preset, Variant};
 use cawm_core::rng::Rng;
-use cawm_core::weights::{Precision, Unsupported, Weights};
+use cawm_core::weights::{Precision, Weights};
 use common::*;
 
 const TINY: ModelArch = ModelArch::new(Preset::Tiny, Variant::Byol);
@@ -173,7 +173,7 @@ fn episodes_are_reproducible_and_sampling_is_seeded() {
 }
 
 #[test]
-fn context_variants_need_a_context_and_paper_is_unsupported() {
+fn context_variants_need_a_context_and_paper_runs() {
     let arch = ModelArch::new(Preset::Tiny, Variant::Oracle);
     let file = valid_file(&arch, Precision::F32, 10);
     let mut ws = vec![0.0; workspace_len(&arch)];
@@ -202,14 +202,15 @@ fn context_variants_need_a_context_and_paper_is_unsupported() {
     let expected = Reference::new(arch, &entries).step(&obs, &context);
     assert!(max_rel_err(agent.logits(), &expected) < 1e-5);
 
+    // The paper preset (ResNet-18) runs (its parity is in tests/resnet.rs).
     let paper = ModelArch::new(Preset::Paper, Variant::Byol);
     let file = valid_file(&paper, Precision::F16, 11);
     let weights = Weights::from_bytes(&file).unwrap();
     let mut ws = vec![0.0; workspace_len(&paper)];
-    assert_eq!(
-        Agent::new(weights, &mut ws).err(),
-        Some(AgentError::Unsupported(Unsupported::ResNetEncoder))
-    );
+    let mut agent = Agent::new(weights, &mut ws).unwrap();
+    agent.begin_episode_without_context().unwrap();
+    agent.decide(&[60u8; OBS_LEN]).unwrap();
+    assert!(agent.logits().iter().all(|v| v.is_finite()));
     // An f32 file needs its own precision's length (`workspace_len` covers every precision).
     let needed = workspace_len_for(&TINY, Precision::F32);
     assert!(needed <= workspace_len(&TINY));

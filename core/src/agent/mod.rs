@@ -55,11 +55,15 @@ pub use workspace::{workspace_len, workspace_len_for};
 use crate::env::{
     Action, Cell, OBS_CHANNELS, OBS_SIZE, Observation, SCENE_HEIGHT, SCENE_WIDTH, Scene,
 };
-use crate::model::{ConvStack, EncoderArch, ModelArch, ORACLE_TABLE_ROWS, START_TOKEN, Variant};
+use crate::model::{
+    ContextEncoderArch, ConvStack, EncoderArch, ModelArch, ORACLE_TABLE_ROWS, START_TOKEN, Variant,
+};
 use crate::nn::conv::{Input, conv2d_relu};
 use crate::nn::linear::{linear, row};
 use crate::nn::lstm::lstm_cell;
 use crate::nn::norm::{layer_norm, normalize};
+use crate::nn::pool::global_avg_pool;
+use crate::nn::resnet::resnet18;
 use crate::rng::Rng;
 use crate::weights::q8::LOGIT_FRAC_BITS;
 use crate::weights::{ConvTensors, Precision, Unsupported, Weights};
@@ -84,7 +88,8 @@ impl<'w, 'ws> Agent<'w, 'ws> {
     /// [`workspace_len`] covers for every precision (its contents do not matter).
     pub fn new(weights: Weights<'w>, workspace: &'ws mut [f32]) -> Result<Self, AgentError> {
         let arch = *weights.arch();
-        if let EncoderArch::ResNet18(_) = arch.encoder {
+        if let (EncoderArch::ResNet18(_), Precision::Q8) = (arch.encoder, weights.precision()) {
+            // The loader refuses such a file already; an agent never runs one.
             return Err(Unsupported::ResNetEncoder.into());
         }
         let layout = Layout::new(&arch);
@@ -265,11 +270,11 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         self.layout.x + arch.feature_dim() + arch.action_embed_dim
     }
 
-    /// `cawm` in f32: the context convolutions on the first glimpse (in the encoder's regions),
-    /// the mean of each channel, and the norm without scale or shift, into the LSTM input.
+    /// `cawm` in f32: the context encoder on the first glimpse (in the encoder's regions), the
+    /// mean of each channel, and the norm without scale or shift, into the LSTM input.
     fn infer_context(&mut self, input: &Input<'_>) {
         let arch = *self.weights.arch();
-        let Some(convs) = arch.context_convs() else {
+        let Some(ctx) = arch.context() else {
             return;
         };
         let at = self.context_at() - self.layout.x;
@@ -278,20 +283,30 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         let (odd, rest) = rest.split_at_mut(l.patches - l.odd);
         let (patches, rest) = rest.split_at_mut(l.x - l.patches);
         let x = &mut rest[..l.h - l.x];
-        let out_even = conv_stack(
-            &convs,
-            &self.weights.ctx_convs,
-            input,
-            arch.obs_size,
-            (&mut *even, &mut *odd),
-            patches,
-        );
-        let out: &[f32] = if out_even { even } else { odd };
-        let side = convs.out_size(arch.obs_size);
-        let n = side * side;
         let c = &mut x[at..at + arch.context_dim];
-        for (v, plane) in c.iter_mut().zip(out.chunks_exact(n)) {
-            *v = plane.iter().sum::<f32>() / n as f32;
+        match ctx.encoder {
+            ContextEncoderArch::PooledConv { convs } => {
+                let out_even = conv_stack(
+                    &convs,
+                    &self.weights.ctx_convs,
+                    input,
+                    arch.obs_size,
+                    (&mut *even, &mut *odd),
+                    patches,
+                );
+                let out: &[f32] = if out_even { even } else { odd };
+                global_avg_pool(&out[..convs.flat_dim(arch.obs_size)], c);
+            }
+            ContextEncoderArch::ResNet18(resnet) => resnet18(
+                &resnet,
+                &self.weights.ctx_resnet,
+                input,
+                arch.obs_size,
+                even,
+                odd,
+                patches,
+                c,
+            ),
         }
         normalize(c);
     }
@@ -422,9 +437,6 @@ impl<'w, 'ws> Agent<'w, 'ws> {
             return Err(AgentError::ContextMissing);
         }
         let arch = *self.weights.arch();
-        let EncoderArch::Conv { convs, feature_dim } = arch.encoder else {
-            return Err(Unsupported::ResNetEncoder.into());
-        };
         let l = self.layout;
         let w = &self.weights;
         let (even, rest) = self.ws.split_at_mut(l.odd);
@@ -434,25 +446,38 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         let (h, rest) = rest.split_at_mut(l.c - l.h);
         let (c, rest) = rest.split_at_mut(l.gates - l.c);
         let (gates, logits) = rest.split_at_mut(l.logits - l.gates);
-
-        let out_even = conv_stack(
-            &convs,
-            &w.convs,
-            input,
-            arch.obs_size,
-            (&mut *even, &mut *odd),
-            patches,
-        );
-        let flat_len = convs.flat_dim(arch.obs_size);
-        // Flattened [C, H, W]: the last layer's output as stored.
-        let flat = if out_even {
-            &even[..flat_len]
-        } else {
-            &odd[..flat_len]
-        };
-        let (z, rest) = x.split_at_mut(feature_dim);
-        linear(w.fc_w, w.fc_b, flat, z, true);
-        layer_norm(w.norm_w, w.norm_b, z);
+        let (z, rest) = x.split_at_mut(arch.feature_dim());
+        match arch.encoder {
+            EncoderArch::Conv { convs, .. } => {
+                let out_even = conv_stack(
+                    &convs,
+                    &w.convs,
+                    input,
+                    arch.obs_size,
+                    (&mut *even, &mut *odd),
+                    patches,
+                );
+                let flat_len = convs.flat_dim(arch.obs_size);
+                // Flattened [C, H, W]: the last layer's output as stored.
+                let flat = if out_even {
+                    &even[..flat_len]
+                } else {
+                    &odd[..flat_len]
+                };
+                linear(w.fc_w, w.fc_b, flat, z, true);
+                layer_norm(w.norm_w, w.norm_b, z);
+            }
+            EncoderArch::ResNet18(resnet) => resnet18(
+                &resnet,
+                &w.resnet,
+                input,
+                arch.obs_size,
+                even,
+                odd,
+                patches,
+                z,
+            ),
+        }
         row(
             w.embed,
             self.prev_action,

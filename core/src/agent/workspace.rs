@@ -2,9 +2,14 @@
 //!
 //! Layout (f32 offsets, in this order): the outputs of even-numbered convolutions, of
 //! odd-numbered ones (they ping-pong), the im2col patches of one output row, the LSTM input
-//! `[z, e(a), c_task]`, `h`, `c`, the gates `[4 * hidden]` and the 81 logits.
+//! `[z, e(a), c_task]`, `h`, `c`, the gates `[4 * hidden]` and the 81 logits. A ResNet-18
+//! encoder (`paper`) uses the first two regions as its scratch (the stem's output, then two
+//! block maps) and its block-input map (`nn::resnet::regions`): 112,896 and 28,224 f32 on
+//! 84x84, with 13,824 of patches.
 
-use crate::model::{ConvStack, EncoderArch, ModelArch};
+use crate::model::{
+    ContextArch, ContextEncoderArch, ConvStack, EncoderArch, ModelArch, ResNetArch,
+};
 use crate::weights::Precision;
 
 /// Offsets and lengths of the workspace regions for one architecture.
@@ -52,9 +57,19 @@ pub(crate) const fn conv_regions(
     r
 }
 
+/// [`conv_regions`] for a ResNet-18: its scratch in the even region, its block-input map in
+/// the odd one, its patches in the patches region.
+const fn resnet_regions(resnet: &ResNetArch, obs_size: usize, mut r: [usize; 4]) -> [usize; 4] {
+    let [scratch, map, patches] = crate::nn::resnet::regions(resnet, obs_size);
+    r[0] = max(r[0], scratch);
+    r[1] = max(r[1], map);
+    r[2] = max(r[2], patches);
+    r
+}
+
 impl Layout {
-    /// The layout for `arch` (conv encoders; the ResNet-18 encoder gets empty encoder regions).
-    /// The context encoder (`cawm`) runs in the encoder's regions at an episode start.
+    /// The layout for `arch`. The context encoder (`cawm`) runs in the encoder's regions at an
+    /// episode start.
     pub(crate) const fn new(arch: &ModelArch) -> Layout {
         let mut r = [0; 4];
         if let EncoderArch::Conv { convs, .. } = arch.encoder {
@@ -62,6 +77,16 @@ impl Layout {
         }
         if let Some(convs) = arch.context_convs() {
             r = conv_regions(convs, arch.obs_size, 0, r);
+        }
+        if let EncoderArch::ResNet18(resnet) = arch.encoder {
+            r = resnet_regions(&resnet, arch.obs_size, r);
+        }
+        if let Some(ContextArch {
+            encoder: ContextEncoderArch::ResNet18(resnet),
+            ..
+        }) = arch.context()
+        {
+            r = resnet_regions(&resnet, arch.obs_size, r);
         }
         let [even, odd, patches, _] = r;
         let hidden = arch.lstm.hidden;
@@ -98,8 +123,16 @@ impl Layout {
 /// assert_eq!(WORKSPACE.len(), workspace_len(&TINY));
 /// ```
 ///
-/// For the `paper` preset (ResNet-18, not run by this core yet) it counts the LSTM and head
-/// regions only.
+/// The `paper` preset (ResNet-18) needs about 0.6 MB (f32 and f16; its q8 is not supported):
+///
+/// ```
+/// use cawm_core::agent::workspace_len;
+/// use cawm_core::model::{ModelArch, Preset, Variant};
+///
+/// const PAPER: ModelArch = ModelArch::new(Preset::Paper, Variant::Cawm);
+/// const LEN: usize = workspace_len(&PAPER);
+/// assert!(LEN > 112_896 + 28_224 && LEN * 4 < 700_000);
+/// ```
 pub const fn workspace_len(arch: &ModelArch) -> usize {
     max(
         Layout::new(arch).total,
@@ -147,5 +180,19 @@ mod tests {
         let c = Layout::new(&ModelArch::new(Preset::Small, Variant::Cawm));
         assert_eq!((c.odd, c.patches, c.x), (l.odd, l.patches, l.x));
         assert_eq!(c.total - c.x, 384 + 256 + 256 + 256 + 1024 + 81);
+    }
+
+    #[test]
+    fn paper_workspace_holds_the_stem_output_and_the_block_maps() {
+        // Stem 64x42x42 (above two 64x21x21 block maps), the pooled 64x21x21 input map, and
+        // the widest patch rows: layer3's 6 x 256*3*3 and layer4's 3 x 512*3*3 (13,824).
+        for v in [Variant::Byol, Variant::Cawm] {
+            let l = Layout::new(&ModelArch::new(Preset::Paper, v));
+            assert_eq!(l.odd, 64 * 42 * 42);
+            assert_eq!(l.patches - l.odd, 64 * 21 * 21);
+            assert_eq!(l.x - l.patches, 13_824);
+        }
+        let p = Layout::new(&ModelArch::new(Preset::Paper, Variant::Byol));
+        assert_eq!(p.total - p.x, 640 + 512 + 512 + 2048 + 81);
     }
 }

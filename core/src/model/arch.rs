@@ -326,7 +326,29 @@ pub struct ResNetArch {
     pub stem: ConvLayer,
 }
 
+/// The convolutions of one ResNet BasicBlock: `relu(conv2(relu(conv1(x))) + shortcut(x))`,
+/// each convolution with its BatchNorm folded in (a bias).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct BasicBlockArch {
+    /// First 3x3 convolution (carries the stride), followed by ReLU.
+    pub conv1: ConvLayer,
+    /// Second 3x3 convolution, no ReLU before the residual add.
+    pub conv2: ConvLayer,
+    /// The 1x1 projection shortcut where the shape changes (no ReLU); `None`: the identity.
+    pub down: Option<ConvLayer>,
+}
+
+/// The most BasicBlocks a [`ResNetArch`] stage holds (ResNet-18 has 2).
+pub const MAX_RESNET_BLOCKS: usize = 2;
+
 impl ResNetArch {
+    /// Side of the 3x3 max-pool window after the stem.
+    pub const POOL_KERNEL: usize = 3;
+    /// Stride of the max-pool.
+    pub const POOL_STRIDE: usize = 2;
+    /// Padding of the max-pool (padded taps never win: the max is over the taps inside).
+    pub const POOL_PADDING: usize = 1;
+
     /// The standard ResNet-18 on RGB input.
     pub const RESNET18: ResNetArch = ResNetArch {
         widths: [64, 128, 256, 512],
@@ -343,6 +365,53 @@ impl ResNetArch {
     /// Pooled feature size (the last stage's width).
     pub const fn feature_dim(&self) -> usize {
         self.widths[3]
+    }
+
+    /// Side after the max-pool for the stem's output side.
+    pub const fn pool_out_size(side: usize) -> usize {
+        (side + 2 * Self::POOL_PADDING - Self::POOL_KERNEL) / Self::POOL_STRIDE + 1
+    }
+
+    /// Input channels of stage `stage` (0-based): the stem's output, then the previous width.
+    pub const fn stage_in_channels(&self, stage: usize) -> usize {
+        if stage == 0 {
+            self.stem.out_channels
+        } else {
+            self.widths[stage - 1]
+        }
+    }
+
+    /// Block `block` of stage `stage` (both 0-based): the first block of stages 1-3 halves the
+    /// side (stride 2) and projects its shortcut; every 3x3 convolution has padding 1.
+    pub const fn block(&self, stage: usize, block: usize) -> BasicBlockArch {
+        let width = self.widths[stage];
+        let in_ch = if block == 0 {
+            self.stage_in_channels(stage)
+        } else {
+            width
+        };
+        let stride = if stage > 0 && block == 0 { 2 } else { 1 };
+        BasicBlockArch {
+            conv1: ConvLayer {
+                in_channels: in_ch,
+                out_channels: width,
+                kernel: 3,
+                stride,
+                padding: 1,
+            },
+            conv2: ConvLayer {
+                in_channels: width,
+                out_channels: width,
+                kernel: 3,
+                stride: 1,
+                padding: 1,
+            },
+            down: if stride != 1 || in_ch != width {
+                Some(ConvLayer::new(in_ch, width, 1, stride))
+            } else {
+                None
+            },
+        }
     }
 }
 
@@ -520,32 +589,15 @@ fn resnet_convs(
     conv: &mut dyn FnMut(TensorName, ConvLayer),
 ) {
     conv(prefix.join("stem"), resnet.stem);
-    let mut in_ch = resnet.stem.out_channels;
     for stage in 0..4 {
-        let width = resnet.widths[stage];
         for block in 0..resnet.blocks[stage] {
             let base = prefix.join("layer").index(stage + 1).join("").index(block);
-            let stride = if stage > 0 && block == 0 { 2 } else { 1 };
-            let first = ConvLayer {
-                in_channels: in_ch,
-                out_channels: width,
-                kernel: 3,
-                stride,
-                padding: 1,
-            };
-            conv(base.join("conv1"), first);
-            let second = ConvLayer {
-                in_channels: width,
-                out_channels: width,
-                kernel: 3,
-                stride: 1,
-                padding: 1,
-            };
-            conv(base.join("conv2"), second);
-            if stride != 1 || in_ch != width {
-                conv(base.join("down"), ConvLayer::new(in_ch, width, 1, stride));
+            let b = resnet.block(stage, block);
+            conv(base.join("conv1"), b.conv1);
+            conv(base.join("conv2"), b.conv2);
+            if let Some(down) = b.down {
+                conv(base.join("down"), down);
             }
-            in_ch = width;
         }
     }
 }
@@ -734,42 +786,9 @@ impl ModelArch {
                 emit(TensorName::new("encoder.norm.b"), &[feature_dim], true);
             }
             EncoderArch::ResNet18(resnet) => {
-                conv(&mut emit, TensorName::new("encoder.stem"), resnet.stem);
-                let mut in_ch = resnet.stem.out_channels;
-                for stage in 0..4 {
-                    let width = resnet.widths[stage];
-                    for block in 0..resnet.blocks[stage] {
-                        let base = TensorName::new("encoder.layer")
-                            .index(stage + 1)
-                            .join("")
-                            .index(block);
-                        let stride = if stage > 0 && block == 0 { 2 } else { 1 };
-                        let first = ConvLayer {
-                            in_channels: in_ch,
-                            out_channels: width,
-                            kernel: 3,
-                            stride,
-                            padding: 1,
-                        };
-                        conv(&mut emit, base.join("conv1"), first);
-                        let second = ConvLayer {
-                            in_channels: width,
-                            out_channels: width,
-                            kernel: 3,
-                            stride: 1,
-                            padding: 1,
-                        };
-                        conv(&mut emit, base.join("conv2"), second);
-                        if stride != 1 || in_ch != width {
-                            conv(
-                                &mut emit,
-                                base.join("down"),
-                                ConvLayer::new(in_ch, width, 1, stride),
-                            );
-                        }
-                        in_ch = width;
-                    }
-                }
+                resnet_convs(TensorName::new("encoder"), resnet, &mut |name, layer| {
+                    conv(&mut emit, name, layer)
+                })
             }
         }
         // The context source's tensors (decision: they give `c_task` at each episode start).

@@ -8,7 +8,7 @@
 pub mod arch;
 
 pub use arch::{
-    ContextArch, ContextEncoderArch, ConvLayer, ConvStack, EncoderArch, LAYER_NORM_EPS, LstmArch,
-    MAX_CONV_LAYERS, ModelArch, ORACLE_TABLE_ROWS, Preset, ResNetArch, START_TOKEN, TensorName,
-    TensorSpec, Variant,
+    BasicBlockArch, ContextArch, ContextEncoderArch, ConvLayer, ConvStack, EncoderArch,
+    LAYER_NORM_EPS, LstmArch, MAX_CONV_LAYERS, MAX_RESNET_BLOCKS, ModelArch, ORACLE_TABLE_ROWS,
+    Preset, ResNetArch, START_TOKEN, TensorName, TensorSpec, Variant,
 };

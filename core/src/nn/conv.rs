@@ -1,4 +1,5 @@
-//! Convolution + bias + ReLU by rows of im2col patches.
+//! Convolution + bias, then ReLU (or nothing, or a residual add and ReLU: [`Epilogue`]), by
+//! rows of im2col patches.
 //!
 //! For each output row the patches of all its positions are gathered into the workspace
 //! (`[out_side, in * k * k]`, each patch in the weight's `[in, kh, kw]` order), then the row is
@@ -83,6 +84,7 @@ fn fill_patches(
                     let at = (iy0 as usize) * side + ix0 as usize;
                     let cin = layer.in_channels;
                     match k {
+                        1 => chw_interior::<1>(patch, data, side, cin, at),
                         3 => chw_interior::<3>(patch, data, side, cin, at),
                         4 => chw_interior::<4>(patch, data, side, cin, at),
                         8 => chw_interior::<8>(patch, data, side, cin, at),
@@ -126,6 +128,7 @@ fn fill_patches(
                     let x = (wx0 + ix0) as usize;
                     match k {
                         8 => rgb_interior::<8>(patch, pixels, width, y, x),
+                        7 => rgb_interior::<7>(patch, pixels, width, y, x),
                         4 => rgb_interior::<4>(patch, pixels, width, y, x),
                         _ => rgb_interior_any(patch, pixels, width, k, y, x),
                     }
@@ -233,6 +236,18 @@ fn rgb_interior_any(patch: &mut [f32], pixels: &[u8], width: usize, k: usize, y:
     }
 }
 
+/// What follows a convolution's bias, on each output element `y`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Epilogue<'a> {
+    /// `relu(y)`.
+    Relu,
+    /// `y` as is (a ResNet convolution whose output meets the residual add).
+    Identity,
+    /// `relu(y + skip)`, `skip` of the output's shape: the residual add that ends a ResNet
+    /// BasicBlock, fused into its second convolution.
+    AddRelu(&'a [f32]),
+}
+
 /// `out = relu(conv(input, w) + b)`, `out` `[out_channels, out_side, out_side]`; `patches`
 /// holds at least `out_side * in * k * k` floats.
 pub(crate) fn conv2d_relu(
@@ -243,7 +258,20 @@ pub(crate) fn conv2d_relu(
     patches: &mut [f32],
     out: &mut [f32],
 ) {
-    with_elem!(w.dtype(), E => conv_e::<E>(layer, input, w.bytes(), b.bytes(), patches, out))
+    conv2d(layer, input, w, b, Epilogue::Relu, patches, out)
+}
+
+/// `out = epilogue(conv(input, w) + b)`, as [`conv2d_relu`] with any [`Epilogue`].
+pub(crate) fn conv2d(
+    layer: &ConvLayer,
+    input: &Input<'_>,
+    w: Tensor<'_>,
+    b: Tensor<'_>,
+    epilogue: Epilogue<'_>,
+    patches: &mut [f32],
+    out: &mut [f32],
+) {
+    with_elem!(w.dtype(), E => conv_e::<E>(layer, input, w.bytes(), b.bytes(), epilogue, patches, out))
 }
 
 fn conv_e<E: Elem>(
@@ -251,6 +279,7 @@ fn conv_e<E: Elem>(
     input: &Input<'_>,
     w: &[u8],
     b: &[u8],
+    epilogue: Epilogue<'_>,
     patches: &mut [f32],
     out: &mut [f32],
 ) {
@@ -267,6 +296,7 @@ fn conv_e<E: Elem>(
             patches,
             os,
             oy,
+            epilogue,
         };
         let mut o = 0;
         while o + CONV_MR <= oc {
@@ -288,6 +318,7 @@ struct Rows<'a> {
     patches: &'a [f32],
     os: usize,
     oy: usize,
+    epilogue: Epilogue<'a>,
 }
 
 impl Rows<'_> {
@@ -313,7 +344,7 @@ impl Rows<'_> {
         }
     }
 
-    /// One `MR x NR` tile at positions `ox..ox + NR`: bias, ReLU, stored; returns `NR`.
+    /// One `MR x NR` tile at positions `ox..ox + NR`: bias, epilogue, stored; returns `NR`.
     #[inline(always)]
     fn put<E: Elem, const MR: usize, const NR: usize>(
         &self,
@@ -329,8 +360,24 @@ impl Rows<'_> {
         let r = dot_tile::<E, 8, MR, NR>(w, xs);
         for m in 0..MR {
             let at = ((o0 + m) * self.os + self.oy) * self.os + ox;
-            for n in 0..NR {
-                out[at + n] = relu(r[m][n] + bias[m]);
+            let out = &mut out[at..at + NR];
+            match self.epilogue {
+                Epilogue::Relu => {
+                    for n in 0..NR {
+                        out[n] = relu(r[m][n] + bias[m]);
+                    }
+                }
+                Epilogue::Identity => {
+                    for n in 0..NR {
+                        out[n] = r[m][n] + bias[m];
+                    }
+                }
+                Epilogue::AddRelu(skip) => {
+                    let skip = &skip[at..at + NR];
+                    for n in 0..NR {
+                        out[n] = relu(r[m][n] + bias[m] + skip[n]);
+                    }
+                }
             }
         }
         NR
@@ -371,6 +418,44 @@ mod tests {
             }
         }
         out
+    }
+
+    #[test]
+    fn identity_and_residual_epilogues_skip_or_add_before_the_relu() {
+        // A 1x1 convolution of one channel with weight 1 and bias -1 on [0.5, 2, 3, 0]:
+        // y = [-0.5, 1, 2, -1]; Identity keeps y; AddRelu with skip [1, -2, 0, 0.25] gives
+        // relu([0.5, -1, 2, -0.75]) = [0.5, 0, 2, 0].
+        let layer = ConvLayer::new(1, 1, 1, 1);
+        let (wb, bb) = (bytes(&[1.0]), bytes(&[-1.0]));
+        let wt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &wb);
+        let bt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &bb);
+        let x = [0.5, 2.0, 3.0, 0.0];
+        let input = Input::Chw { data: &x, side: 2 };
+        let mut patches = [0.0; 2];
+        let mut out = [f32::NAN; 4];
+        conv2d(
+            &layer,
+            &input,
+            wt,
+            bt,
+            Epilogue::Identity,
+            &mut patches,
+            &mut out,
+        );
+        assert_eq!(out, [-0.5, 1.0, 2.0, -1.0]);
+        let skip = [1.0, -2.0, 0.0, 0.25];
+        conv2d(
+            &layer,
+            &input,
+            wt,
+            bt,
+            Epilogue::AddRelu(&skip),
+            &mut patches,
+            &mut out,
+        );
+        assert_eq!(out, [0.5, 0.0, 2.0, 0.0]);
+        conv2d_relu(&layer, &input, wt, bt, &mut patches, &mut out);
+        assert_eq!(out, [0.0, 1.0, 2.0, 0.0]);
     }
 
     fn bytes(v: &[f32]) -> Vec<u8> {

@@ -1,5 +1,6 @@
-//! The kernels of a decision: convolution, linear, LSTM cell, activations, on f32 activations
-//! with weights read straight from a file's bytes (`F32` or `F16`, f32 accumulation).
+//! The kernels of a decision: convolution, pooling, the ResNet-18 trunk, linear, LSTM cell,
+//! activations, on f32 activations with weights read straight from a file's bytes (`F32` or
+//! `F16`, f32 accumulation).
 //!
 //! Every layer runs on one inner kernel, a register tile of dot products (`kernel`): explicit
 //! `core::arch` SIMD on x86_64 builds with AVX-512 or AVX2/FMA/F16C enabled (`simd`), else
@@ -18,7 +19,9 @@ pub(crate) mod kernel;
 pub(crate) mod linear;
 pub(crate) mod lstm;
 pub(crate) mod norm;
+pub(crate) mod pool;
 pub(crate) mod q8;
+pub(crate) mod resnet;
 pub(crate) mod simd;
 
 /// Run `$body` with `$e` bound to the element type of `$dtype` (`F16`, else `F32`).

@@ -12,7 +12,8 @@ pub enum Unsupported {
     /// A `q8` file for an architecture whose integer accumulators could overflow `i32` (no
     /// preset with a conv encoder; see `weights::q8`).
     Q8Precision,
-    /// The ResNet-18 encoder of the `paper` preset has no forward pass in the core yet.
+    /// A `q8` file of the ResNet-18 encoder (`paper` preset): ResNet-18 runs in f32 and f16,
+    /// it has no q8 format yet.
     ResNetEncoder,
 }
 
@@ -23,7 +24,7 @@ impl fmt::Display for Unsupported {
                 "q8 precision is not supported for this architecture (i32 accumulators could overflow)"
             }
             Unsupported::ResNetEncoder => {
-                "the ResNet-18 encoder (paper preset) is not supported by this core yet"
+                "q8 precision is not supported for the ResNet-18 encoder (paper preset) yet: use f32 or f16"
             }
         })
     }

@@ -4,7 +4,10 @@ use super::header::{DType, Header, Shape, TensorInfo};
 use super::metadata::{self, Precision};
 use super::q8::{FC_OUT_MAX, Q8Kind, SHIFT_RANGE, for_each_q8_tensor};
 use super::{Unsupported, WeightsError};
-use crate::model::{ConvStack, EncoderArch, MAX_CONV_LAYERS, ModelArch, TensorName};
+use crate::model::{
+    ContextArch, ContextEncoderArch, ConvStack, EncoderArch, MAX_CONV_LAYERS, MAX_RESNET_BLOCKS,
+    ModelArch, ResNetArch, TensorName,
+};
 
 /// A tensor's bytes in the caller's buffer (little-endian, row-major), with its element type.
 /// Checked at load: the length is `len * dtype.size()` and every element is finite.
@@ -72,6 +75,41 @@ pub(crate) struct ConvTensors<'a> {
     pub(crate) b: Tensor<'a>,
 }
 
+impl ConvTensors<'_> {
+    /// No convolution (a layer the architecture does not have).
+    pub(crate) const EMPTY: ConvTensors<'static> = ConvTensors {
+        w: Tensor::EMPTY,
+        b: Tensor::EMPTY,
+    };
+}
+
+/// The convolutions of one ResNet BasicBlock (`down` empty where the shortcut is the identity).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct BlockTensors<'a> {
+    pub(crate) conv1: ConvTensors<'a>,
+    pub(crate) conv2: ConvTensors<'a>,
+    pub(crate) down: ConvTensors<'a>,
+}
+
+/// A ResNet-18's convolutions under one prefix (`encoder`, `context.encoder`), BatchNorm folded.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ResNetTensors<'a> {
+    pub(crate) stem: ConvTensors<'a>,
+    /// `layer{stage + 1}.{block}`.
+    pub(crate) blocks: [[BlockTensors<'a>; MAX_RESNET_BLOCKS]; 4],
+}
+
+impl ResNetTensors<'_> {
+    const EMPTY: ResNetTensors<'static> = ResNetTensors {
+        stem: ConvTensors::EMPTY,
+        blocks: [[BlockTensors {
+            conv1: ConvTensors::EMPTY,
+            conv2: ConvTensors::EMPTY,
+            down: ConvTensors::EMPTY,
+        }; MAX_RESNET_BLOCKS]; 4],
+    };
+}
+
 /// The extra tensors of a q8 file's decision path (empty for f32 and f16 files): see
 /// [`crate::weights::q8`].
 #[derive(Clone, Copy, Debug)]
@@ -135,6 +173,10 @@ pub struct Weights<'a> {
     pub(crate) ctx_convs: [ConvTensors<'a>; MAX_CONV_LAYERS],
     /// `context.oracle.w` (`oracle`).
     pub(crate) ctx_oracle: Tensor<'a>,
+    /// `encoder.stem`, `encoder.layer{l}.{j}.*` (ResNet-18 encoder).
+    pub(crate) resnet: ResNetTensors<'a>,
+    /// `context.encoder.stem`, `context.encoder.layer{l}.{j}.*` (`cawm` with ResNet-18).
+    pub(crate) ctx_resnet: ResNetTensors<'a>,
     pub(crate) q8: Q8Tensors<'a>,
 }
 
@@ -190,10 +232,7 @@ impl<'a> Weights<'a> {
         }
         let get = |name: TensorName| lookup(&header, name.as_str()).unwrap_or(Tensor::EMPTY);
         let conv_tensors = |prefix: &str, stack: Option<ConvStack>| {
-            let mut convs = [ConvTensors {
-                w: Tensor::EMPTY,
-                b: Tensor::EMPTY,
-            }; MAX_CONV_LAYERS];
+            let mut convs = [ConvTensors::EMPTY; MAX_CONV_LAYERS];
             if let Some(stack) = stack {
                 for (i, c) in convs.iter_mut().take(stack.num_layers()).enumerate() {
                     let base = TensorName::new(prefix).join("conv").index(i);
@@ -203,6 +242,46 @@ impl<'a> Weights<'a> {
             }
             convs
         };
+        let resnet_tensors = |prefix: &str, resnet: Option<ResNetArch>| {
+            let mut t = ResNetTensors::EMPTY;
+            let Some(resnet) = resnet else {
+                return t;
+            };
+            let conv = |base: TensorName| ConvTensors {
+                w: get(base.join("w")),
+                b: get(base.join("b")),
+            };
+            let prefix = TensorName::new(prefix);
+            t.stem = conv(prefix.join("stem"));
+            for (stage, blocks) in t.blocks.iter_mut().enumerate() {
+                for (block, b) in blocks.iter_mut().take(resnet.blocks[stage]).enumerate() {
+                    let base = prefix.join("layer").index(stage + 1).join("").index(block);
+                    b.conv1 = conv(base.join("conv1"));
+                    b.conv2 = conv(base.join("conv2"));
+                    if resnet.block(stage, block).down.is_some() {
+                        b.down = conv(base.join("down"));
+                    }
+                }
+            }
+            t
+        };
+        let resnet = resnet_tensors(
+            "encoder",
+            match arch.encoder {
+                EncoderArch::ResNet18(r) => Some(r),
+                EncoderArch::Conv { .. } => None,
+            },
+        );
+        let ctx_resnet = resnet_tensors(
+            "context.encoder",
+            match arch.context() {
+                Some(ContextArch {
+                    encoder: ContextEncoderArch::ResNet18(r),
+                    ..
+                }) => Some(r),
+                _ => None,
+            },
+        );
         let convs = conv_tensors("encoder", encoder_convs(&arch));
         let ctx_convs = conv_tensors("context.encoder", arch.context_convs());
         let named = |s: &str| get(TensorName::new(s));
@@ -255,6 +334,8 @@ impl<'a> Weights<'a> {
             actor_b: named("policy.actor.b"),
             ctx_convs,
             ctx_oracle: named("context.oracle.w"),
+            resnet,
+            ctx_resnet,
             q8,
         })
     }

@@ -33,7 +33,7 @@ mod error;
 pub mod header;
 pub mod json;
 mod load;
-pub(crate) use load::ConvTensors;
+pub(crate) use load::{ConvTensors, ResNetTensors};
 pub mod metadata;
 pub mod q8;
 mod text;

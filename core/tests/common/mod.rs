@@ -6,7 +6,9 @@
 pub mod q8;
 
 use cawm_core::env::{OBS_LEN, Observation, SCENE_LEN, hwc_to_chw_f32};
-use cawm_core::model::{ConvStack, EncoderArch, ModelArch, START_TOKEN};
+use cawm_core::model::{
+    ContextEncoderArch, ConvLayer, ConvStack, EncoderArch, ModelArch, ResNetArch, START_TOKEN,
+};
 use cawm_core::rng::Rng;
 use cawm_core::weights::{Precision, for_each_metadata};
 use std::collections::BTreeMap;
@@ -214,38 +216,72 @@ impl<'a> Reference<'a> {
         for (i, l) in convs.layers().iter().enumerate() {
             let w = self.t(&format!("{prefix}.conv{i}.w"));
             let b = self.t(&format!("{prefix}.conv{i}.b"));
-            let os = l.out_size(side);
-            let mut y = vec![0.0f32; l.out_channels * os * os];
-            for o in 0..l.out_channels {
-                for oy in 0..os {
-                    for ox in 0..os {
-                        let mut s = 0.0f32;
-                        for ci in 0..l.in_channels {
-                            for ky in 0..l.kernel {
-                                for kx in 0..l.kernel {
-                                    let iy = (oy * l.stride + ky) as isize - l.padding as isize;
-                                    let ix = (ox * l.stride + kx) as isize - l.padding as isize;
-                                    if iy < 0
-                                        || ix < 0
-                                        || iy as usize >= side
-                                        || ix as usize >= side
-                                    {
-                                        continue;
-                                    }
-                                    let wi =
-                                        ((o * l.in_channels + ci) * l.kernel + ky) * l.kernel + kx;
-                                    s += w[wi] * x[(ci * side + iy as usize) * side + ix as usize];
-                                }
+            x = conv(l, &x, side, w, b)
+                .into_iter()
+                .map(|v| v.max(0.0))
+                .collect();
+            side = l.out_size(side);
+        }
+        x
+    }
+
+    /// The pooled ResNet-18 feature of CHW planes `x` (side `obs_size`), tensors under
+    /// `prefix`, from the architecture docs: stem + ReLU, 3x3/2 max-pool (padding 1, over the
+    /// taps inside), BasicBlocks `relu(conv2(relu(conv1(x))) + shortcut(x))`, mean per channel.
+    pub fn resnet(&self, prefix: &str, resnet: &ResNetArch, x: Vec<f32>) -> Vec<f32> {
+        let conv_named = |name: &str, l: &ConvLayer, x: &[f32], side: usize| {
+            conv(
+                l,
+                x,
+                side,
+                self.t(&format!("{prefix}.{name}.w")),
+                self.t(&format!("{prefix}.{name}.b")),
+            )
+        };
+        let relu = |v: Vec<f32>| -> Vec<f32> { v.into_iter().map(|v| v.max(0.0)).collect() };
+        let stem = resnet.stem;
+        let mut side = stem.out_size(self.arch.obs_size);
+        let y = relu(conv_named("stem", &stem, &x, self.arch.obs_size));
+        // Max-pool 3x3, stride 2, padding 1.
+        let os = (side + 2 - 3) / 2 + 1;
+        let ch = stem.out_channels;
+        let mut x = vec![f32::NEG_INFINITY; ch * os * os];
+        for c in 0..ch {
+            for oy in 0..os {
+                for ox in 0..os {
+                    for ky in 0..3 {
+                        for kx in 0..3 {
+                            let (iy, ix) = ((oy * 2 + ky) as isize - 1, (ox * 2 + kx) as isize - 1);
+                            if iy >= 0 && ix >= 0 && (iy as usize) < side && (ix as usize) < side {
+                                let v = y[(c * side + iy as usize) * side + ix as usize];
+                                let o = &mut x[(c * os + oy) * os + ox];
+                                *o = o.max(v);
                             }
                         }
-                        y[(o * os + oy) * os + ox] = (s + b[o]).max(0.0);
                     }
                 }
             }
-            x = y;
-            side = os;
         }
-        x
+        side = os;
+        for stage in 0..4 {
+            for block in 0..resnet.blocks[stage] {
+                let b = resnet.block(stage, block);
+                let base = format!("layer{}.{block}", stage + 1);
+                let t = relu(conv_named(&format!("{base}.conv1"), &b.conv1, &x, side));
+                let os = b.conv1.out_size(side);
+                let y = conv_named(&format!("{base}.conv2"), &b.conv2, &t, os);
+                let skip = match &b.down {
+                    Some(d) => conv_named(&format!("{base}.down"), d, &x, side),
+                    None => x.clone(),
+                };
+                x = y.iter().zip(&skip).map(|(a, s)| (a + s).max(0.0)).collect();
+                side = os;
+            }
+        }
+        let n = side * side;
+        x.chunks(n)
+            .map(|p| p.iter().sum::<f32>() / n as f32)
+            .collect()
     }
 
     /// `cawm`'s `c_task` of a first observation, from the docs: the context convolutions, the
@@ -253,13 +289,20 @@ impl<'a> Reference<'a> {
     pub fn context(&self, obs: &Observation) -> Vec<f32> {
         let mut x = vec![0.0f32; OBS_LEN];
         hwc_to_chw_f32(obs, &mut x).unwrap();
-        let convs = self.arch.context_convs().expect("cawm on a conv preset");
-        let y = self.conv_stack("context.encoder", &convs, x);
-        let n = y.len() / convs.out_channels();
-        let p: Vec<f64> = y
-            .chunks(n)
-            .map(|c| c.iter().map(|&v| v as f64).sum::<f64>() / n as f64)
-            .collect();
+        let p: Vec<f64> = match self.arch.context().expect("cawm").encoder {
+            ContextEncoderArch::PooledConv { convs } => {
+                let y = self.conv_stack("context.encoder", &convs, x);
+                let n = y.len() / convs.out_channels();
+                y.chunks(n)
+                    .map(|c| c.iter().map(|&v| v as f64).sum::<f64>() / n as f64)
+                    .collect()
+            }
+            ContextEncoderArch::ResNet18(r) => self
+                .resnet("context.encoder", &r, x)
+                .into_iter()
+                .map(f64::from)
+                .collect(),
+        };
         let d = p.len() as f64;
         let mean = p.iter().sum::<f64>() / d;
         let var = p.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / d;
@@ -272,8 +315,12 @@ impl<'a> Reference<'a> {
         assert_eq!(obs.len(), OBS_LEN);
         let mut x = vec![0.0f32; OBS_LEN];
         hwc_to_chw_f32(obs, &mut x).unwrap();
-        let EncoderArch::Conv { convs, feature_dim } = self.arch.encoder else {
-            panic!()
+        let (convs, feature_dim) = match self.arch.encoder {
+            EncoderArch::Conv { convs, feature_dim } => (convs, feature_dim),
+            EncoderArch::ResNet18(r) => {
+                let z = self.resnet("encoder", &r, x);
+                return self.decide_on(&z, context);
+            }
         };
         let x = self.conv_stack("encoder", &convs, x);
         let z = matvec(
@@ -296,6 +343,11 @@ impl<'a> Reference<'a> {
             .enumerate()
             .map(|(i, &v)| ((v as f64 - mean) * inv * gw[i] as f64 + gb[i] as f64) as f32)
             .collect();
+        self.decide_on(&z, context)
+    }
+
+    /// The LSTM step and the actor on the encoder's `z`, advancing the state.
+    fn decide_on(&mut self, z: &[f32], context: &[f32]) -> Vec<f32> {
         let e_dim = self.arch.action_embed_dim;
         let e = &self.t("wm.action_embed.w")[self.prev * e_dim..(self.prev + 1) * e_dim];
         let input: Vec<f32> = z.iter().chain(e).chain(context).copied().collect();
@@ -323,6 +375,40 @@ impl<'a> Reference<'a> {
         self.prev = argmax(&logits);
         logits
     }
+}
+
+/// The textbook convolution of CHW planes `x` (side `side`) with zero padding, plus bias, no
+/// activation: for each output channel and weight tap, the whole output plane (a loop order
+/// that keeps a ResNet-18 reference at about a second in a debug build).
+pub fn conv(l: &ConvLayer, x: &[f32], side: usize, w: &[f32], b: &[f32]) -> Vec<f32> {
+    let os = l.out_size(side);
+    let mut y = vec![0.0f32; l.out_channels * os * os];
+    for o in 0..l.out_channels {
+        let plane = &mut y[o * os * os..(o + 1) * os * os];
+        plane.fill(b[o]);
+        for ci in 0..l.in_channels {
+            let input = &x[ci * side * side..(ci + 1) * side * side];
+            for ky in 0..l.kernel {
+                for kx in 0..l.kernel {
+                    let wv = w[((o * l.in_channels + ci) * l.kernel + ky) * l.kernel + kx];
+                    for oy in 0..os {
+                        let iy = (oy * l.stride + ky) as isize - l.padding as isize;
+                        if iy < 0 || iy as usize >= side {
+                            continue;
+                        }
+                        let row = &input[iy as usize * side..(iy as usize + 1) * side];
+                        for ox in 0..os {
+                            let ix = (ox * l.stride + kx) as isize - l.padding as isize;
+                            if ix >= 0 && (ix as usize) < side {
+                                plane[oy * os + ox] += wv * row[ix as usize];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    y
 }
 
 fn matvec(w: &[f32], b: &[f32], x: &[f32], rows: usize) -> Vec<f32> {

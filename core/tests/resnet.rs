@@ -1,0 +1,98 @@
+//! The `paper` preset's ResNet-18 (observation encoder, and `cawm`'s context encoder) against
+//! the textbook forward pass of the architecture docs, in f32 and f16, read in place from a
+//! scene as from a glimpse. A few decisions only: ResNet-18 is about 0.6 GFLOP a decision.
+
+mod common;
+
+use cawm_core::agent::{Agent, workspace_len, workspace_len_for};
+use cawm_core::env::{Cell, OBS_LEN, Scene, foveate};
+use cawm_core::model::{ModelArch, Preset, Variant};
+use cawm_core::weights::{Precision, Unsupported, Weights, WeightsError};
+use common::*;
+
+const PAPER: ModelArch = ModelArch::new(Preset::Paper, Variant::Byol);
+const PAPER_CAWM: ModelArch = ModelArch::new(Preset::Paper, Variant::Cawm);
+
+/// The paper workspace is a const (firmware can size a `static` with it).
+const _: usize = workspace_len(&PAPER_CAWM);
+
+/// A border cell (the stem's padding meets the scene's edge) and an interior one.
+const CELLS: [(i32, i32); 2] = [(0, 21), (17, 9)];
+
+/// The decisions of `file` on `CELLS` (an episode started on the first glimpse) against the
+/// reference on `entries`; returns the largest relative logit error, and checks each argmax.
+fn against_reference(arch: ModelArch, file: &[u8], entries: &[Entry], scene: &[u8]) -> f32 {
+    let scene = Scene::new(scene).unwrap();
+    let mut ws = vec![f32::NAN; workspace_len(&arch)];
+    let mut agent = Agent::new(Weights::from_bytes(file).unwrap(), &mut ws).unwrap();
+    let mut reference = Reference::new(arch, entries);
+    let mut obs = [0u8; OBS_LEN];
+    let mut worst = 0.0f32;
+    let mut context = Vec::new();
+    for (t, &(col, row)) in CELLS.iter().enumerate() {
+        let cell = Cell::new(col, row).unwrap();
+        foveate(&scene, cell, &mut obs);
+        if t == 0 {
+            agent.begin_episode(&obs).unwrap();
+            if arch.variant == Variant::Cawm {
+                context = reference.context(&obs);
+                let err = max_rel_err(agent.context(), &context);
+                assert!(err < 1e-4, "c_task off by {err}");
+            }
+        }
+        let expected = reference.step(&obs, &context);
+        // Read in place from the scene: the same bits as from the glimpse.
+        let action = agent.step(&scene, cell).unwrap();
+        worst = worst.max(max_rel_err(agent.logits(), &expected));
+        assert_eq!(action.index(), argmax(&expected), "cell {cell}");
+        // The reference's previous action is its argmax; the agent's is the same action.
+        assert!(max_rel_err(agent.state().0, &reference.h) < 1e-4);
+    }
+    worst
+}
+
+#[test]
+fn paper_f32_and_f16_match_the_textbook_resnet18() {
+    let scene = test_scene(4);
+    let entries = random_weights(&PAPER, 31);
+    let f32_file = write(&entries, &metadata(&PAPER, Precision::F32));
+    let err = against_reference(PAPER, &f32_file, &entries, &scene);
+    eprintln!("paper f32: relative logit error {err:e}");
+    assert!(err < 1e-5, "f32: relative logit error {err}");
+    // f16 storage, f32 accumulation: the reference on the same rounded weights.
+    let f16_file = write(&as_f16(&entries), &metadata(&PAPER, Precision::F16));
+    let err = against_reference(PAPER, &f16_file, &rounded_to_f16(&entries), &scene);
+    eprintln!("paper f16: relative logit error {err:e} (reference on the rounded weights)");
+    assert!(err < 1e-5, "f16: relative logit error {err}");
+}
+
+#[test]
+fn paper_cawm_infers_c_task_with_the_resnet18_context_encoder() {
+    let scene = test_scene(6);
+    let entries = random_weights(&PAPER_CAWM, 32);
+    let file = write(&entries, &metadata(&PAPER_CAWM, Precision::F32));
+    let err = against_reference(PAPER_CAWM, &file, &entries, &scene);
+    eprintln!("paper cawm f32: relative logit error {err:e}");
+    assert!(err < 1e-5, "relative logit error {err}");
+}
+
+#[test]
+fn paper_runs_whatever_the_workspace_held_and_refuses_q8() {
+    let file = valid_file(&PAPER, Precision::F32, 33);
+    let obs = [90u8; OBS_LEN];
+    let mut logits = Vec::new();
+    for fill in [0.0, f32::NAN] {
+        let mut ws = vec![fill; workspace_len_for(&PAPER, Precision::F32)];
+        let mut agent = Agent::new(Weights::from_bytes(&file).unwrap(), &mut ws).unwrap();
+        agent.begin_episode(&obs).unwrap();
+        agent.decide(&obs).unwrap();
+        logits.push(agent.logits().to_vec());
+    }
+    assert!(logits[0].iter().all(|v| v.is_finite()));
+    assert_eq!(logits[0], logits[1]);
+    // q8 has no ResNet-18 format yet: refused at load with the named reason.
+    assert_eq!(
+        Weights::from_bytes(&common::q8::write_raw(&[], &PAPER)).map(|_| ()),
+        Err(WeightsError::Unsupported(Unsupported::ResNetEncoder))
+    );
+}
