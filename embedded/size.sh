@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# Flash and RAM of the embedded example's ELF: flash = .vector_table + .text + .rodata + .data
+# Flash and RAM of each firmware image of the embedded example (cawm-embedded-gaze: byol f16;
+# cawm-embedded-context: cawm q8): flash = .vector_table + .text + .rodata + .data
 # (the initial values of .data live in flash), RAM = .data + .bss + .uninit (static workspace
 # included; the stack comes on top). Reads the ELF section headers with Python's standard
 # library (no binutils needed; `llvm-size -A` on the same file gives the same numbers).
 set -euo pipefail
 cd "$(dirname "$0")"
-elf=target/thumbv7em-none-eabihf/release/cawm-embedded-gaze
-python3 - "$elf" <<'PY'
+for bin in cawm-embedded-gaze cawm-embedded-context; do
+echo "$bin:"
+python3 - "target/thumbv7em-none-eabihf/release/$bin" <<'PY'
 import struct, sys
 data = open(sys.argv[1], 'rb').read()
 assert data[:4] == b'\x7fELF' and data[4] == 1, 'a 32-bit ELF'
@@ -24,3 +26,4 @@ flash = sum(sizes.get(k, 0) for k in ('.vector_table', '.text', '.rodata', '.dat
 ram = sum(sizes.get(k, 0) for k in ('.data', '.bss', '.uninit'))
 print(f'flash {flash} bytes ({flash / 1024:.1f} KiB), RAM {ram} bytes ({ram / 1024:.1f} KiB) + stack')
 PY
+done
