@@ -1,5 +1,6 @@
-//! Latency of one saccade decision, batch 1, one thread, per preset x precision (f32, f16, q8),
-//! and burn-flex batch-1 inference of the same weights in the same run.
+//! Latency of one saccade decision, batch 1, one thread, per preset x precision (f32, f16, q8;
+//! `paper`'s ResNet-18 in f32 and f16, it has no q8 format), and burn-flex batch-1 inference of
+//! the same weights in the same run.
 //!
 //! The weights are a seeded fresh init of the trainer's burn agent (`init_agent`, inference
 //! mode), exported by `cawm-export`'s library (BatchNorm folded, the core's layout) to f32 and
@@ -35,7 +36,7 @@ use burn::tensor::Device;
 use cawm::latency::{Percentiles, decision_macs, fraction_of_limit};
 use cawm_core::agent::{Agent, workspace_len_for};
 use cawm_core::env::{Action, Cell, OBS_LEN, Scene, foveate};
-use cawm_core::model::{ModelArch, Preset, START_TOKEN, Variant};
+use cawm_core::model::{EncoderArch, ModelArch, Preset, START_TOKEN, Variant};
 use cawm_core::weights::{Precision, Weights};
 use cawm_export::file::{StoredTensor, encode};
 use cawm_export::tensors::agent_tensors;
@@ -47,8 +48,12 @@ use criterion::{BenchmarkGroup, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::time::Instant;
 
-/// The presets timed, each at every precision and on burn.
-const PRESETS: [Preset; 2] = [Preset::Tiny, Preset::Small];
+/// The presets timed, each at every precision it has (`paper`: f32 and f16; its ResNet-18 has
+/// no q8 format) and on burn.
+const PRESETS: [Preset; 3] = [Preset::Tiny, Preset::Small, Preset::Paper];
+/// `paper` decisions are about 35 times the arithmetic of `small`: they are timed this many
+/// times fewer (and criterion takes 10 samples of them).
+const PAPER_FEWER: usize = 20;
 /// Seed of the burn init (and of the q8 calibration glimpses).
 const SEED: u64 = 1;
 
@@ -60,32 +65,15 @@ struct Row {
     p: Percentiles,
 }
 
-/// The three core files of one burn agent's weights.
-fn core_files(agent: &cawm_trainer::nn::Agent, arch: &ModelArch) -> [(Precision, Vec<u8>); 3] {
+/// The core files of one burn agent's weights: f32, f16, and q8 where the architecture has it.
+fn core_files(agent: &cawm_trainer::nn::Agent, arch: &ModelArch) -> Vec<(Precision, Vec<u8>)> {
     let tensors = agent_tensors(agent, arch).unwrap();
     let file = |precision: Precision, stored: Vec<StoredTensor>| {
         let bytes = encode(&stored, &metadata(arch, precision, &[]));
         Weights::from_bytes_for(&bytes, arch).expect("the core accepts the exported file");
         (precision, bytes)
     };
-    let q = cawm_export::quantize::quantize(
-        arch,
-        tensors
-            .iter()
-            .map(|t| (t.name.as_str(), t.shape.as_slice(), t.values.as_slice())),
-        &common::q8::calibration_glimpses(100 + SEED, 16),
-    )
-    .unwrap();
-    let q = q
-        .into_iter()
-        .map(|t| StoredTensor {
-            name: t.name,
-            dtype: t.dtype,
-            shape: t.shape,
-            data: t.data,
-        })
-        .collect();
-    [
+    let mut files = vec![
         file(
             Precision::F32,
             tensors.iter().map(StoredTensor::f32).collect(),
@@ -94,8 +82,28 @@ fn core_files(agent: &cawm_trainer::nn::Agent, arch: &ModelArch) -> [(Precision,
             Precision::F16,
             tensors.iter().map(StoredTensor::f16).collect(),
         ),
-        file(Precision::Q8, q),
-    ]
+    ];
+    if let EncoderArch::Conv { .. } = arch.encoder {
+        let q = cawm_export::quantize::quantize(
+            arch,
+            tensors
+                .iter()
+                .map(|t| (t.name.as_str(), t.shape.as_slice(), t.values.as_slice())),
+            &common::q8::calibration_glimpses(100 + SEED, 16),
+        )
+        .unwrap();
+        let q = q
+            .into_iter()
+            .map(|t| StoredTensor {
+                name: t.name,
+                dtype: t.dtype,
+                shape: t.shape,
+                data: t.data,
+            })
+            .collect();
+        files.push(file(Precision::Q8, q));
+    }
+    files
 }
 
 /// Times `runs` individual calls of `step` after a 10% warm-up, then lets criterion time it.
@@ -146,6 +154,11 @@ fn decisions(c: &mut Criterion) {
     let mut table = Vec::new();
     let mut g = c.benchmark_group("decision");
     for preset in PRESETS {
+        let (runs, samples) = match preset {
+            Preset::Paper => ((runs / PAPER_FEWER).max(1), 10),
+            _ => (runs, 100),
+        };
+        g.sample_size(samples);
         let arch = ModelArch::new(preset, Variant::Byol);
         let device = Device::default();
         device.seed(SEED);
@@ -213,13 +226,14 @@ fn decisions(c: &mut Criterion) {
 fn print_table(table: &[Row], runs: usize) {
     println!(
         "\ndecision latency, core kernel path `{}`, one thread, batch 1 ({} timed decisions each, \
-         burn {})",
+         burn {}; paper {} times fewer)",
         cawm_core::KERNEL_PATH,
         runs,
-        (runs / 10).max(1)
+        (runs / 10).max(1),
+        PAPER_FEWER
     );
     println!(
-        "case         MFLOP   p50 us   p99 us   max us   of the f32 limit   of its own limit   \
+        "case          MFLOP     p50 us     p99 us     max us   of the f32 limit   of its own limit   \
          x burn"
     );
     for r in table {
@@ -234,7 +248,7 @@ fn print_table(table: &[Row], runs: usize) {
             .find(|b| b.precision.is_none() && b.arch == r.arch)
             .map_or(String::from("-"), |b| format!("{:.1}", b.p.p50 / r.p.p50));
         println!(
-            "{:11} {:6.2} {:8.1} {:8.1} {:8.1}   {:15.1}%   {:15.1}%   {burn:>6}",
+            "{:11} {:8.2} {:10.1} {:10.1} {:10.1}   {:15.1}%   {:15.1}%   {burn:>6}",
             r.id,
             2.0 * decision_macs(&r.arch) as f64 / 1e6,
             r.p.p50 * 1e6,

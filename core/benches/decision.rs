@@ -2,7 +2,8 @@
 //!
 //! `cargo bench -p cawm-core --bench decision` prints p50 / p99 / max per preset and precision
 //! over individually timed `Agent::step` calls (foveation included), after a warm-up. Weights
-//! are the tests' pseudo-random fixture: latency does not depend on their values.
+//! are the tests' pseudo-random fixture: latency does not depend on their values. `paper`
+//! (ResNet-18, f32 and f16: it has no q8 format) is timed 20 times fewer.
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -22,12 +23,16 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(3000);
     println!(
-        "kernel path {}; preset precision   p50 us   p99 us   max us   (n = {runs})",
+        "kernel path {}; preset precision     p50 us     p99 us     max us   (n = {runs})",
         cawm_core::KERNEL_PATH
     );
-    for preset in [Preset::Tiny, Preset::Small] {
+    for preset in Preset::ALL {
         let arch = ModelArch::new(preset, Variant::Byol);
-        for precision in [Precision::F32, Precision::F16, Precision::Q8] {
+        let (precisions, runs): (&[Precision], usize) = match preset {
+            Preset::Paper => (&[Precision::F32, Precision::F16], (runs / 20).max(1)),
+            _ => (&[Precision::F32, Precision::F16, Precision::Q8], runs),
+        };
+        for &precision in precisions {
             let only = std::env::var("ONLY").unwrap_or_default();
             if !only.is_empty() && only != format!("{}-{}", preset.name(), precision.name()) {
                 continue;
@@ -57,7 +62,7 @@ fn main() {
             times.sort_by(f64::total_cmp);
             let q = |p: f64| times[((times.len() - 1) as f64 * p) as usize];
             println!(
-                "{:6} {:9} {:8.1} {:8.1} {:8.1}",
+                "{:6} {:9} {:10.1} {:10.1} {:10.1}",
                 preset.name(),
                 precision.name(),
                 q(0.5),

@@ -133,3 +133,35 @@ fn loading_and_every_kind_of_decision_allocate_nothing() {
         }
     }
 }
+
+#[test]
+fn paper_resnet18_decisions_allocate_nothing() {
+    // ResNet-18 is ~0.6 GFLOP a decision: an episode start and two decisions per precision.
+    let scene_px = common::test_scene(1);
+    let scene = Scene::new(&scene_px).unwrap();
+    let obs = [90u8; OBS_LEN];
+    let arch = ModelArch::new(Preset::Paper, Variant::Cawm);
+    for precision in [Precision::F32, Precision::F16] {
+        let file = common::valid_file(&arch, precision, 1);
+        let mut ws = vec![0.0f32; workspace_len_for(&arch, precision)];
+        let (weights, n) = counted(|| Weights::from_bytes(&file).unwrap());
+        assert_eq!(
+            n,
+            0,
+            "paper {}: allocations while loading",
+            precision.name()
+        );
+        let mut agent = Agent::new(weights, &mut ws).unwrap();
+        let ((), n) = counted(|| {
+            agent.begin_episode(&obs).unwrap();
+            agent.decide(&obs).unwrap();
+            agent.step(&scene, Cell::new(0, 21).unwrap()).unwrap();
+        });
+        assert_eq!(
+            n,
+            0,
+            "paper {}: allocations in a decision",
+            precision.name()
+        );
+    }
+}
