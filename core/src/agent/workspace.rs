@@ -5,7 +5,8 @@
 //! `[z, e(a), c_task]`, `h`, `c`, the gates `[4 * hidden]` and the 81 logits. A ResNet-18
 //! encoder (`paper`) uses the first two regions as its scratch (the stem's output, then two
 //! block maps) and its block-input map (`nn::resnet::regions`): 112,896 and 28,224 f32 on
-//! 84x84, with 13,824 of patches.
+//! 84x84, with 82,944 of patches (whole maps of the deep layers, so that their weights are read
+//! once per convolution).
 
 use crate::model::{
     ContextArch, ContextEncoderArch, ConvStack, EncoderArch, ModelArch, ResNetArch,
@@ -123,7 +124,7 @@ impl Layout {
 /// assert_eq!(WORKSPACE.len(), workspace_len(&TINY));
 /// ```
 ///
-/// The `paper` preset (ResNet-18) needs about 0.6 MB (f32 and f16; its q8 is not supported):
+/// The `paper` preset (ResNet-18) needs about 0.9 MB (f32 and f16; its q8 is not supported):
 ///
 /// ```
 /// use cawm_core::agent::workspace_len;
@@ -131,7 +132,7 @@ impl Layout {
 ///
 /// const PAPER: ModelArch = ModelArch::new(Preset::Paper, Variant::Cawm);
 /// const LEN: usize = workspace_len(&PAPER);
-/// assert!(LEN > 112_896 + 28_224 && LEN * 4 < 700_000);
+/// assert!(LEN > 112_896 + 28_224 + 82_944 && LEN * 4 < 1_000_000);
 /// ```
 pub const fn workspace_len(arch: &ModelArch) -> usize {
     max(
@@ -185,12 +186,12 @@ mod tests {
     #[test]
     fn paper_workspace_holds_the_stem_output_and_the_block_maps() {
         // Stem 64x42x42 (above two 64x21x21 block maps), the pooled 64x21x21 input map, and
-        // the widest patch rows: layer3's 6 x 256*3*3 and layer4's 3 x 512*3*3 (13,824).
+        // the patches of layer3's whole 6x6 map of 256*3*3 patches (82,944).
         for v in [Variant::Byol, Variant::Cawm] {
             let l = Layout::new(&ModelArch::new(Preset::Paper, v));
             assert_eq!(l.odd, 64 * 42 * 42);
             assert_eq!(l.patches - l.odd, 64 * 21 * 21);
-            assert_eq!(l.x - l.patches, 13_824);
+            assert_eq!(l.x - l.patches, 36 * 2304);
         }
         let p = Layout::new(&ModelArch::new(Preset::Paper, Variant::Byol));
         assert_eq!(p.total - p.x, 640 + 512 + 512 + 2048 + 81);

@@ -249,7 +249,8 @@ pub(crate) enum Epilogue<'a> {
 }
 
 /// `out = relu(conv(input, w) + b)`, `out` `[out_channels, out_side, out_side]`; `patches`
-/// holds at least `out_side * in * k * k` floats.
+/// holds at least `out_side * in * k * k` floats (one output row's patches; a multiple of that
+/// lets each pass over the weights serve that many rows).
 pub(crate) fn conv2d_relu(
     layer: &ConvLayer,
     input: &Input<'_>,
@@ -285,19 +286,29 @@ fn conv_e<E: Elem>(
 ) {
     let os = layer.out_size(input.side());
     let kk = layer.in_channels * layer.kernel * layer.kernel;
-    let patches = &mut patches[..os * kk];
+    // As many output rows per pass as `patches` holds: each pass streams all the weights once,
+    // which dominates the small maps of deep layers (ResNet-18's 6x6 and 3x3). A dot product's
+    // bits do not depend on its tile, so the result does not depend on the row count.
+    let rows_per_pass = (patches.len() / (os * kk).max(1)).clamp(1, os.max(1));
     let oc = layer.out_channels;
-    for oy in 0..os {
-        fill_patches(layer, input, oy, os, patches);
+    let mut oy = 0;
+    while oy < os {
+        let rows = rows_per_pass.min(os - oy);
+        let group = &mut patches[..rows * os * kk];
+        for (r, row_patches) in group.chunks_exact_mut(os * kk).enumerate() {
+            fill_patches(layer, input, oy + r, os, row_patches);
+        }
         let rows = Rows {
             w,
             b,
             kk,
-            patches,
-            os,
-            oy,
+            patches: group,
+            positions: rows * os,
+            first: oy * os,
+            plane: os * os,
             epilogue,
         };
+        oy += rows_per_pass;
         let mut o = 0;
         while o + CONV_MR <= oc {
             rows.run::<E, CONV_MR>(o, out);
@@ -310,19 +321,21 @@ fn conv_e<E: Elem>(
     }
 }
 
-/// One output row of a convolution: the weights, and the patches of its `os` positions.
+/// Consecutive output rows of a convolution: the weights, and the patches of their
+/// `positions` positions, the first at flat position `first` of each `plane`-long output plane.
 struct Rows<'a> {
     w: &'a [u8],
     b: &'a [u8],
     kk: usize,
     patches: &'a [f32],
-    os: usize,
-    oy: usize,
+    positions: usize,
+    first: usize,
+    plane: usize,
     epilogue: Epilogue<'a>,
 }
 
 impl Rows<'_> {
-    /// Output channels `o0..o0 + MR` at every position of the row, `CONV_NR` positions per
+    /// Output channels `o0..o0 + MR` at every position of the rows, `CONV_NR` positions per
     /// tile (then one smaller tile for the rest).
     #[inline(always)]
     fn run<E: Elem, const MR: usize>(&self, o0: usize, out: &mut [f32]) {
@@ -330,8 +343,8 @@ impl Rows<'_> {
         let w: [&[u8]; MR] = core::array::from_fn(|m| &self.w[(o0 + m) * row..(o0 + m + 1) * row]);
         let bias: [f32; MR] = core::array::from_fn(|m| E::load(&self.b[(o0 + m) * E::SIZE..]));
         let mut ox = 0;
-        while ox < self.os {
-            let left = self.os - ox;
+        while ox < self.positions {
+            let left = self.positions - ox;
             ox += if left >= CONV_NR {
                 self.put::<E, MR, CONV_NR>(w, bias, o0, ox, out)
             } else {
@@ -359,7 +372,7 @@ impl Rows<'_> {
             core::array::from_fn(|n| &self.patches[(ox + n) * kk..(ox + n + 1) * kk]);
         let r = dot_tile::<E, 8, MR, NR>(w, xs);
         for m in 0..MR {
-            let at = ((o0 + m) * self.os + self.oy) * self.os + ox;
+            let at = (o0 + m) * self.plane + self.first + ox;
             let out = &mut out[at..at + NR];
             match self.epilogue {
                 Epilogue::Relu => {

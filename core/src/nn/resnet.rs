@@ -26,8 +26,11 @@ const fn max(a: usize, b: usize) -> usize {
 }
 
 /// The f32 lengths of the regions a forward pass needs on a `side x side` input:
-/// `[scratch, map, patches]` (see the module docs; patches: the im2col rows of the widest
-/// output row).
+/// `[scratch, map, patches]` (see the module docs). `patches` holds the im2col patches of the
+/// whole output map of every convolution of stages 3 and 4 (layer3's 36 x 2304 = 82,944 f32,
+/// 332 KB, on 84x84): each convolution there, whose weights (10.5 M of ResNet-18's 11.2 M) are
+/// used by only 36 or 9 positions, then streams them once instead of once per output row
+/// (6 or 3 times). The earlier layers get 6 to 13 output rows per pass from the same room.
 pub(crate) const fn regions(resnet: &ResNetArch, side: usize) -> [usize; 3] {
     let stem = resnet.stem;
     let s = stem.out_size(side);
@@ -45,6 +48,10 @@ pub(crate) const fn regions(resnet: &ResNetArch, side: usize) -> [usize; 3] {
             let k1 = b.conv1.in_channels * b.conv1.kernel * b.conv1.kernel;
             let k2 = b.conv2.in_channels * b.conv2.kernel * b.conv2.kernel;
             patches = max(patches, os * max(k1, k2));
+            if stage >= 2 {
+                // The whole map's patches of the deep stages (see `regions`).
+                patches = max(patches, os * os * max(k1, k2));
+            }
             if let Some(d) = b.down {
                 patches = max(patches, os * d.in_channels * d.kernel * d.kernel);
             }
