@@ -23,6 +23,10 @@
 //! per episode, in the workspace of the decisions (no allocation). The same weights, workspace
 //! length and inputs give bit-identical logits on every run, whatever the workspace held before.
 //!
+//! Every preset runs on this API: the conv encoders of `tiny` and `small`, and the `paper`
+//! preset's ResNet-18 (`nn::resnet`, also its `cawm` context encoder) in f32 and f16 (a `paper`
+//! q8 file is refused at load: ResNet-18 has no q8 format yet).
+//!
 //! A `q8` file runs the same API in integer arithmetic (`agent::q8`, formats in
 //! [`crate::weights::q8`]): the same inputs give the same integer logits on every platform.
 //! Its logits are `i32` in Q16 ([`Agent::logits_q8`]); [`Agent::logits`] is empty for it, and
