@@ -257,7 +257,7 @@ mod tests {
     fn every_tensor_comes_out_in_file_order_with_the_core_shapes() {
         let device = Device::default();
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
-        let agent = cawm_trainer::nn::init::drawing(|| init_agent(&arch, &device));
+        let agent = cawm_trainer::nn::init::module(|| init_agent(&arch, &device));
         let ts = agent_tensors(&agent, &arch).unwrap();
         let mut i = 0;
         arch.for_each_tensor(|s| {
@@ -273,7 +273,7 @@ mod tests {
     fn linear_and_lstm_weights_are_transposed_to_out_by_in() {
         let device = Device::default();
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
-        let agent = cawm_trainer::nn::init::drawing(|| init_agent(&arch, &device));
+        let agent = cawm_trainer::nn::init::module(|| init_agent(&arch, &device));
         let ts = agent_tensors(&agent, &arch).unwrap();
         // burn's projection is [1296, 32]: file entry (o, i) is burn's (i, o).
         let Encoder::Conv(enc) = &agent.encoder else {
@@ -305,7 +305,7 @@ mod tests {
         let device = Device::default();
         let tiny = ModelArch::new(Preset::Tiny, Variant::Byol);
         let small = ModelArch::new(Preset::Small, Variant::Byol);
-        let agent = cawm_trainer::nn::init::drawing(|| init_agent(&tiny, &device));
+        let agent = cawm_trainer::nn::init::module(|| init_agent(&tiny, &device));
         let err = agent_tensors(&agent, &small).unwrap_err().to_string();
         assert!(err.contains("encoder.conv0.w"), "{err}");
         assert!(err.contains("small"), "{err}");
@@ -315,7 +315,7 @@ mod tests {
     fn non_finite_weights_are_refused_naming_the_tensor() {
         let device = Device::default();
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
-        let mut agent = cawm_trainer::nn::init::drawing(|| init_agent(&arch, &device));
+        let mut agent = cawm_trainer::nn::init::module(|| init_agent(&arch, &device));
         let b = cawm_trainer::nn::init::drawing(|| {
             Tensor::<1>::random([81], Distribution::Default, &device)
         })
@@ -329,7 +329,7 @@ mod tests {
     fn resnet_tensors_are_folded_with_the_core_shapes() {
         let device = Device::default();
         let arch = ModelArch::new(Preset::Paper, Variant::Byol);
-        let agent = cawm_trainer::nn::init::drawing(|| init_agent(&arch, &device));
+        let agent = cawm_trainer::nn::init::module(|| init_agent(&arch, &device));
         let ts = agent_tensors(&agent, &arch).unwrap();
         assert_eq!(named(&ts, "encoder.stem.w").shape, [64, 3, 7, 7]);
         assert_eq!(named(&ts, "encoder.layer2.0.down.b").shape, [128]);

@@ -55,14 +55,3 @@ impl Trained {
         })
     }
 }
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn the_oracle_table_has_the_rows_of_the_core_format() {
-        assert_eq!(
-            cawm_trainer::train::ORACLE_TABLE_ROWS,
-            cawm_core::model::ORACLE_TABLE_ROWS
-        );
-    }
-}

@@ -64,7 +64,9 @@ fn paper_agent(variant: Variant, seed: u64) -> Trained {
     let device = Device::default();
     let arch = ModelArch::new(Preset::Paper, variant);
     let mut rng = Rng::seed(seed);
-    let mut agent = cawm_trainer::nn::init::seeded(&device, seed, || init_agent(&arch, &device));
+    let mut agent = cawm_trainer::nn::init::seeded(&device, seed, || {
+        cawm_trainer::nn::init::materialize(init_agent(&arch, &device))
+    });
     let Encoder::ResNet18(r) = &mut agent.encoder else {
         panic!("paper has a ResNet-18 encoder")
     };
@@ -72,7 +74,9 @@ fn paper_agent(variant: Variant, seed: u64) -> Trained {
     let context = match variant {
         Variant::Cawm => {
             let mut teacher = cawm_trainer::nn::init::seeded(&device, seed + 1, || {
-                DinoNetConfig::new().init(&ContextArch::new(Preset::Paper), &device)
+                cawm_trainer::nn::init::materialize(
+                    DinoNetConfig::new().init(&ContextArch::new(Preset::Paper), &device),
+                )
             });
             let ContextEncoder::ResNet18(r) = &mut teacher.encoder else {
                 panic!("paper has a ResNet-18 context encoder")

@@ -25,7 +25,8 @@ fn bench(c: &mut Criterion) {
     let arch = ModelArch::new(Preset::Small, Variant::Byol);
     let device = Device::default().autodiff();
     let plain = Device::default();
-    let learner = fresh_learner(&arch, &cfg, &device);
+    let rng = cawm_trainer::nn::init::DeviceRng::lock();
+    let learner = fresh_learner(&arch, &cfg, &device, &rng);
     let rollout_agent = learner.agent.valid();
     let mut env = VecEnv::new(
         &tasks,

@@ -949,9 +949,11 @@ mod tests {
             .context()
             .unwrap();
         let other = crate::nn::init::seeded(&device, 9, || {
-            DinoNetConfig::new()
-                .with_num_prototypes(8)
-                .init(&arch, &device)
+            crate::nn::init::materialize(
+                DinoNetConfig::new()
+                    .with_num_prototypes(8)
+                    .init(&arch, &device),
+            )
         });
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("ctx.safetensors");
@@ -969,7 +971,7 @@ mod tests {
         let small = ModelArch::new(Preset::Small, Variant::Cawm)
             .context()
             .unwrap();
-        let wrong = crate::nn::init::drawing(|| DinoNetConfig::new().init(&small, &device));
+        let wrong = crate::nn::init::module(|| DinoNetConfig::new().init(&small, &device));
         let bad = dir.path().join("wrong.safetensors");
         wrong
             .encoder

@@ -264,7 +264,7 @@ mod tests {
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
         let (b, t) = (2, 4);
         let (mut agent, obs) = crate::nn::init::seeded(&device, 7, || {
-            let agent = init_agent(&arch, &device);
+            let agent = crate::nn::init::materialize(init_agent(&arch, &device));
             let obs =
                 Tensor::<5>::random([b, t, 3, 84, 84], Distribution::Uniform(0.0, 1.0), &device);
             (agent, obs)

@@ -354,6 +354,37 @@ pub struct SeqBatch {
     pub c0: Vec<f32>,
 }
 
+impl SeqBatch {
+    /// A batch of `batch` sequences of `seq_len` steps that is all padding: zero observations,
+    /// every step an episode start after `START_TOKEN`, no step in any loss, zero context of
+    /// `context_dim` per step; no world-model targets and no initial state (callers that need
+    /// them fill `target_z`, `h0`, `c0`).
+    pub fn padding(batch: usize, seq_len: usize, context_dim: usize) -> SeqBatch {
+        let bt = batch * seq_len;
+        SeqBatch {
+            batch,
+            seq_len,
+            obs: vec![0.0; bt * OBS_LEN],
+            prev_actions: vec![START_TOKEN as i64; bt],
+            episode_start: vec![1.0; bt],
+            actions: vec![0; bt],
+            old_logprobs: vec![0.0; bt],
+            old_values: vec![0.0; bt],
+            advantages: vec![0.0; bt],
+            returns: vec![0.0; bt],
+            ppo_mask: vec![0.0; bt],
+            shortcut_actions: vec![0; bt],
+            shortcut_mask: vec![0.0; bt],
+            wm_mask: Vec::new(),
+            target_z: Vec::new(),
+            context: vec![0.0; bt * context_dim],
+            tasks: vec![0; batch],
+            h0: Vec::new(),
+            c0: Vec::new(),
+        }
+    }
+}
+
 /// Per-episode arrays the update reads besides the records.
 pub struct EpisodeTargets<'a> {
     /// GAE advantages per episode, `L` each.
@@ -379,30 +410,14 @@ pub fn build_batch(
     let hidden = records.first().map_or(0, |r| r.h.len() / r.num_obs());
     let cd = records.first().map_or(0, |r| r.context.len());
     let bt = b * t_len;
-    let mut out = SeqBatch {
-        batch: b,
-        seq_len: t_len,
-        obs: vec![0.0; bt * OBS_LEN],
-        prev_actions: vec![START_TOKEN as i64; bt],
-        episode_start: vec![1.0; bt],
-        actions: vec![0; bt],
-        old_logprobs: vec![0.0; bt],
-        old_values: vec![0.0; bt],
-        advantages: vec![0.0; bt],
-        returns: vec![0.0; bt],
-        ppo_mask: vec![0.0; bt],
-        shortcut_actions: vec![0; bt],
-        shortcut_mask: vec![0.0; bt],
-        wm_mask: Vec::new(),
-        target_z: vec![0.0; bt * f],
-        context: vec![0.0; bt * cd],
-        tasks: seqs
-            .iter()
-            .map(|s| records[s.episode].task as i64)
-            .collect(),
-        h0: vec![0.0; b * hidden],
-        c0: vec![0.0; b * hidden],
-    };
+    let mut out = SeqBatch::padding(b, t_len, cd);
+    out.target_z = vec![0.0; bt * f];
+    out.tasks = seqs
+        .iter()
+        .map(|s| records[s.episode].task as i64)
+        .collect();
+    out.h0 = vec![0.0; b * hidden];
+    out.c0 = vec![0.0; b * hidden];
     let mut wm_starts = vec![true; bt];
     for (j, s) in seqs.iter().enumerate() {
         let r = &records[s.episode];

@@ -12,7 +12,6 @@
 //! successful actions as taken; here the wandering before the find is replaced by its shortcut.
 
 use cawm_core::env::{ACTION_SIDE, Action, Cell, OBS_LEN, Task, TaskId, foveate, hwc_to_chw_f32};
-use cawm_core::model::START_TOKEN;
 use cawm_core::rng::Rng;
 
 use serde::{Deserialize, Serialize};
@@ -116,27 +115,9 @@ impl ShortcutReplay {
             return None;
         }
         let cd = self.context.len() / self.len();
-        let mut b = SeqBatch {
-            batch: n,
-            seq_len: 1,
-            obs: vec![0.0; n * OBS_LEN],
-            prev_actions: vec![START_TOKEN as i64; n],
-            episode_start: vec![1.0; n],
-            actions: vec![0; n],
-            old_logprobs: vec![0.0; n],
-            old_values: vec![0.0; n],
-            advantages: vec![0.0; n],
-            returns: vec![0.0; n],
-            ppo_mask: vec![0.0; n],
-            shortcut_actions: vec![0; n],
-            shortcut_mask: vec![1.0; n],
-            wm_mask: Vec::new(),
-            target_z: Vec::new(),
-            context: vec![0.0; n * cd],
-            tasks: vec![0; n],
-            h0: Vec::new(),
-            c0: Vec::new(),
-        };
+        // One-step sequences whose every step carries a shortcut label.
+        let mut b = SeqBatch::padding(n, 1, cd);
+        b.shortcut_mask = vec![1.0; n];
         let mut glimpse = [0u8; OBS_LEN];
         for j in 0..n {
             let i = rng.below(self.len() as u32) as usize;

@@ -34,6 +34,7 @@
 //! - An update never stops inside a round: the last update runs only the rounds still needed
 //!   for `total_episodes` (so the count ends on a multiple of `num_envs`).
 
+use crate::nn::init::DeviceRng;
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -224,13 +225,20 @@ pub struct Learner {
     pub context: ContextLearner,
 }
 
-/// Rows of the oracle variant's task-embedding table: manifests may hold at most this many
-/// tasks for `oracle` (checked before any work).
-pub const ORACLE_TABLE_ROWS: usize = 256;
+/// Rows of the oracle variant's task-embedding table, fixed by the core's file format: manifests
+/// may hold at most this many tasks for `oracle` (checked before any work).
+pub use cawm_core::model::ORACLE_TABLE_ROWS;
 
-/// A freshly initialized learner for `arch` (seeds `device` with `cfg.seed`).
-pub fn fresh_learner(arch: &ModelArch, cfg: &TrainConfig, device: &Device) -> Learner {
-    device.seed(cfg.seed);
+/// A freshly initialized learner for `arch`: seeds the device RNG with `cfg.seed`, which the
+/// caller holds ([`DeviceRng`]) for as long as the learner may still draw (burn initializes
+/// lazily, at first use: for a training run, the whole run).
+pub fn fresh_learner(
+    arch: &ModelArch,
+    cfg: &TrainConfig,
+    device: &Device,
+    rng: &DeviceRng,
+) -> Learner {
+    rng.seed(device, cfg.seed);
     let agent = init_agent(arch, device);
     let target = ema_copy(
         EncoderConfig::from_arch(&arch.encoder, arch.obs_size).init(device),
@@ -290,9 +298,11 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
         references.random_success_rate, references.random_mean_steps, references.optimal_mean_steps
     );
 
+    // The whole run holds the device RNG: parameters keep drawing until their first use.
+    let rng = DeviceRng::lock();
     let device = Device::default().autodiff();
     let plain = Device::default();
-    let mut learner = fresh_learner(&arch, cfg, &device);
+    let mut learner = fresh_learner(&arch, cfg, &device, &rng);
     let mut p = Progress {
         episodes: 0,
         env_steps: 0,
@@ -311,7 +321,7 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
     };
     if opts.resume {
         if let Some((episodes, path, payload)) = run.latest_checkpoint()? {
-            let (l, restored) = load_checkpoint(&path, &payload, &arch, cfg, &device)?;
+            let (l, restored) = load_checkpoint(&path, &payload, &arch, cfg, &device, &rng)?;
             learner = l;
             p = restored;
             let _ = writeln!(log, "resumed from {} ({episodes} episodes)", path.display());
@@ -1079,6 +1089,7 @@ fn load_checkpoint(
     arch: &ModelArch,
     cfg: &TrainConfig,
     device: &Device,
+    rng: &DeviceRng,
 ) -> Result<(Learner, Progress), TrainError> {
     let bad = |reason: String| TrainError::Checkpoint {
         path: path.to_path_buf(),
@@ -1096,7 +1107,7 @@ fn load_checkpoint(
         ModuleRecord::from_bytes(Bytes::from_bytes_vec(get(name)?))
             .map_err(|e| bad(format!("`{name}`: {e:?}")))
     };
-    let fresh = fresh_learner(arch, cfg, device);
+    let fresh = fresh_learner(arch, cfg, device, rng);
     let agent = fresh
         .agent
         .try_load_record(record("agent")?)
@@ -1177,7 +1188,8 @@ pub fn load_agent(
             }
         },
     };
-    let (learner, _) = load_checkpoint(&path, &payload, &arch, &cfg, &Device::default())?;
+    let rng = DeviceRng::lock();
+    let (learner, _) = load_checkpoint(&path, &payload, &arch, &cfg, &Device::default(), &rng)?;
     let context = learner.context.inference(&cfg);
     Ok((cfg, arch, learner.agent, context))
 }
@@ -1470,8 +1482,10 @@ mod tests {
         let cfg = &opts.config;
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
         let device = Device::default().autodiff();
-        let mut l = fresh_learner(&arch, cfg, &device);
-        // Move the weights away from their initialization with one optimizer step.
+        let rng = DeviceRng::lock();
+        let mut l = fresh_learner(&arch, cfg, &device, &rng);
+        // Move the weights away from their initialization with one optimizer step (`rng` is
+        // held: this draw is inside it).
         let obs = Tensor::<5>::random(
             [2, 3, 3, 84, 84],
             burn::tensor::Distribution::Uniform(0.0, 1.0),
@@ -1504,7 +1518,7 @@ mod tests {
         let payload = save_payload(&l, &p).unwrap();
         run.save_checkpoint(8, &payload, 3).unwrap();
         let (_, path, loaded) = run.latest_checkpoint().unwrap().unwrap();
-        let (l2, p2) = load_checkpoint(&path, &loaded, &arch, cfg, &device).unwrap();
+        let (l2, p2) = load_checkpoint(&path, &loaded, &arch, cfg, &device, &rng).unwrap();
         assert_eq!(p2.env_rng, p.env_rng);
         assert_eq!(p2.rows, p.rows);
         assert_eq!(p2.replay, p.replay);
@@ -1534,6 +1548,7 @@ mod tests {
         assert_eq!(outputs(&l.agent), outputs(&l2.agent));
 
         // Flip one byte in the middle: the CRC refuses it, with an error rather than a panic.
+        drop(rng); // `train` below takes the device RNG
         let mut bytes = std::fs::read(&path).unwrap();
         let mid = bytes.len() / 2;
         bytes[mid] ^= 0xff;

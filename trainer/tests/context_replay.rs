@@ -25,7 +25,8 @@ fn every_context_variant_replays_the_rollout_exactly() {
         let arch = ModelArch::new(Preset::Tiny, variant);
         let cfg = TrainConfig::new(Preset::Tiny, variant);
         let device = Device::default();
-        let mut learner = fresh_learner(&arch, &cfg, &device);
+        let rng = cawm_trainer::nn::init::DeviceRng::lock();
+        let mut learner = fresh_learner(&arch, &cfg, &device, &rng);
         let agent = learner.agent.valid();
         let source = learner.context.inference(&cfg);
         let mut noise = learner.context.noise_rng().map_or(Rng::seed(0), |r| *r);

@@ -25,8 +25,9 @@ fn first_conv(agent: &Agent) -> Vec<f32> {
 fn ppo_steps_raise_the_favoured_action_per_observation_and_train_the_encoder() {
     let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
     let device = Device::default().autodiff();
-    device.seed(3);
-    let mut agent = init_agent(&arch, &device);
+    let mut agent = cawm_trainer::nn::init::seeded(&device, 3, || {
+        cawm_trainer::nn::init::materialize(init_agent(&arch, &device))
+    });
     let (nb, t) = (8usize, 4usize);
     // Bright observations favour action 10, dark ones action 70 (one episode-start step each).
     let mut obs = vec![0.0f32; nb * t * OBS_LEN];

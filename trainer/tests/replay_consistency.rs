@@ -22,8 +22,10 @@ fn training_forward_reproduces_rollout_logprobs_and_values() {
     let tasks = set.tasks();
     let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
     let device = Device::default();
-    device.seed(7);
-    let agent = init_agent(&arch, &device).valid();
+    let agent = cawm_trainer::nn::init::seeded(&device, 7, || {
+        cawm_trainer::nn::init::materialize(init_agent(&arch, &device))
+    })
+    .valid();
     let mut env = VecEnv::new(&tasks, &[0, 1, 2], 6, 3, Rng::seed(1)).unwrap();
     let model = RolloutModel {
         agent: &agent,

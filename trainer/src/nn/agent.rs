@@ -173,7 +173,7 @@ mod tests {
     fn every_tiny_module_has_the_documented_shapes() {
         let device = Device::default();
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
-        let agent = crate::nn::init::drawing(|| init_agent(&arch, &device));
+        let agent = crate::nn::init::module(|| init_agent(&arch, &device));
         let (b, t) = (2, 3);
         assert_eq!(
             agent
@@ -199,7 +199,7 @@ mod tests {
     fn a_context_variant_takes_the_context_input() {
         let device = Device::default();
         let arch = ModelArch::new(Preset::Tiny, Variant::Noise);
-        let agent = crate::nn::init::drawing(|| init_agent(&arch, &device));
+        let agent = crate::nn::init::module(|| init_agent(&arch, &device));
         assert_eq!(agent.lstm.w_ih.val().dims(), [32 + 16 + 32, 4 * 32]);
         let ctx = crate::nn::init::drawing(|| {
             Tensor::<3>::random([1, 2, 32], Distribution::Default, &device)
@@ -218,7 +218,7 @@ mod tests {
     #[test]
     fn resnet18_pools_84x84_to_512() {
         let device = Device::default();
-        let net = crate::nn::init::drawing(|| ResNet18Config::new().init(&device));
+        let net = crate::nn::init::module(|| ResNet18Config::new().init(&device));
         assert_eq!(
             net.layers.iter().map(Vec::len).collect::<Vec<_>>(),
             [2, 2, 2, 2]
@@ -236,7 +236,7 @@ mod tests {
         let device = Device::default();
         for preset in [Preset::Tiny, Preset::Small] {
             let arch = ModelArch::new(preset, Variant::Byol);
-            let agent = crate::nn::init::drawing(|| init_agent(&arch, &device));
+            let agent = crate::nn::init::module(|| init_agent(&arch, &device));
             // The actor's factored terms (2 x [hidden, 9]) are folded into `policy.actor.w` at
             // export, so they are the only trainer-only weights.
             let factored = 2 * 9 * arch.lstm.hidden;
@@ -253,7 +253,7 @@ mod tests {
         let device = Device::default().autodiff();
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
         let (mut agent, target) = crate::nn::init::seeded(&device, 3, || {
-            let agent = init_agent(&arch, &device);
+            let agent = crate::nn::init::materialize(init_agent(&arch, &device));
             let target = ema_copy(
                 EncoderConfig::from_arch(&arch.encoder, arch.obs_size).init(&device),
                 &agent.encoder,

@@ -284,7 +284,7 @@ mod tests {
         let device = Device::default();
         for preset in [Preset::Tiny, Preset::Small] {
             let arch = ContextArch::new(preset);
-            let net = crate::nn::init::drawing(|| {
+            let net = crate::nn::init::module(|| {
                 DinoNetConfig::new()
                     .with_num_prototypes(10)
                     .init(&arch, &device)
@@ -304,7 +304,7 @@ mod tests {
     fn the_paper_net_pools_resnet18_to_512_and_projects_512_1024_1024() {
         let device = Device::default();
         let arch = ContextArch::new(Preset::Paper);
-        let net = crate::nn::init::drawing(|| DinoNetConfig::new().init(&arch, &device));
+        let net = crate::nn::init::module(|| DinoNetConfig::new().init(&arch, &device));
         assert_eq!(net.projector.fc0.weight.val().dims(), [512, 1024]);
         assert_eq!(net.projector.fc1.weight.val().dims(), [1024, 1024]);
         let x = crate::nn::init::drawing(|| {

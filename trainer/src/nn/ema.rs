@@ -99,9 +99,9 @@ mod tests {
     #[test]
     fn target_gets_no_gradient_and_follows_the_ema() {
         let device = Device::default().autodiff();
-        let online = crate::nn::init::drawing(|| LinearConfig::new(3, 2).init(&device));
+        let online = crate::nn::init::module(|| LinearConfig::new(3, 2).init(&device));
         let target =
-            crate::nn::init::drawing(|| ema_copy(LinearConfig::new(3, 2).init(&device), &online));
+            crate::nn::init::module(|| ema_copy(LinearConfig::new(3, 2).init(&device), &online));
         assert_eq!(weight(&online), weight(&target));
         assert!(!target.weight.val().is_require_grad());
         assert_ne!(target.weight.id, online.weight.id);

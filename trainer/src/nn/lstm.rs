@@ -209,7 +209,7 @@ mod tests {
     use burn::tensor::TensorData;
 
     fn lstm(device: &Device) -> FusedLstm {
-        crate::nn::init::drawing(|| FusedLstmConfig::new(3, 4).init(device))
+        crate::nn::init::module(|| FusedLstmConfig::new(3, 4).init(device))
     }
 
     #[test]
