@@ -18,8 +18,8 @@ use cawm_core::weights::{Precision, Weights};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-const USAGE: &str = "usage: random_weights --out FILE [--preset tiny|small] [--precision f32|f16|q8] \
-                     [--seed S]";
+const USAGE: &str = "usage: random_weights --out FILE [--preset tiny|small|paper] \
+                     [--precision f32|f16|q8 (paper: f32|f16)] [--seed S]";
 
 fn main() -> ExitCode {
     match run(std::env::args().skip(1).collect()) {
@@ -39,8 +39,7 @@ fn run(args: Vec<String>) -> Result<(), String> {
         match a.as_str() {
             "--preset" => {
                 preset = Preset::from_name(&v)
-                    .filter(|p| *p != Preset::Paper)
-                    .ok_or_else(|| format!("--preset: '{v}' (tiny or small)"))?
+                    .ok_or_else(|| format!("--preset: '{v}' (tiny, small or paper)"))?
             }
             "--precision" => {
                 precision = match v.as_str() {
@@ -56,6 +55,9 @@ fn run(args: Vec<String>) -> Result<(), String> {
         }
     }
     let out = out.ok_or("--out is required")?;
+    if (preset, precision) == (Preset::Paper, Precision::Q8) {
+        return Err("--precision q8: the paper preset's ResNet-18 has no q8 format".into());
+    }
     let arch = ModelArch::new(preset, Variant::Byol);
     let file = match precision {
         Precision::Q8 => common::q8::q8_file(&arch, seed),
