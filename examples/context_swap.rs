@@ -107,11 +107,11 @@ fn run(args: Vec<String>) -> Result<(), String> {
         precision.name(),
         tasks.len()
     );
-    for (name, (s, steps)) in ["own context", "context of task t+{shift}"]
-        .iter()
-        .zip(results)
-    {
-        let name = name.replace("{shift}", &shift.to_string());
+    let names = [
+        "own context".to_string(),
+        format!("context of task t+{shift}"),
+    ];
+    for (name, (s, steps)) in names.iter().zip(results) {
         println!(
             "{name:>24}: success {:.3}, mean steps {:.2}",
             s as f64 / n,
