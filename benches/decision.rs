@@ -1,6 +1,5 @@
-//! Latency of one saccade decision, batch 1, one thread, per preset x precision (f32, f16, q8;
-//! `paper`'s ResNet-18 in f32 and f16, it has no q8 format), and burn-flex batch-1 inference of
-//! the same weights in the same run.
+//! Latency of one saccade decision, batch 1, one thread, per preset x precision (f32, f16, q8),
+//! and burn-flex batch-1 inference of the same weights in the same run.
 //!
 //! The weights are a seeded fresh init of the trainer's burn agent (`init_agent`, inference
 //! mode), exported by `cawm-export`'s library (BatchNorm folded, the core's layout) to f32 and
@@ -36,7 +35,7 @@ use burn::tensor::Device;
 use cawm::latency::{Percentiles, decision_macs, fraction_of_limit};
 use cawm_core::agent::{Agent, workspace_len_for};
 use cawm_core::env::{Action, Cell, OBS_LEN, Scene, foveate};
-use cawm_core::model::{EncoderArch, ModelArch, Preset, START_TOKEN, Variant};
+use cawm_core::model::{ModelArch, Preset, START_TOKEN, Variant};
 use cawm_core::weights::{Precision, Weights};
 use cawm_export::file::{StoredTensor, encode};
 use cawm_export::tensors::agent_tensors;
@@ -48,8 +47,7 @@ use criterion::{BenchmarkGroup, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::time::Instant;
 
-/// The presets timed, each at every precision it has (`paper`: f32 and f16; its ResNet-18 has
-/// no q8 format) and on burn.
+/// The presets timed, each at every precision and on burn.
 const PRESETS: [Preset; 3] = [Preset::Tiny, Preset::Small, Preset::Paper];
 /// `paper` decisions are about 35 times the arithmetic of `small`: they are timed this many
 /// times fewer (and criterion takes 10 samples of them).
@@ -65,7 +63,7 @@ struct Row {
     p: Percentiles,
 }
 
-/// The core files of one burn agent's weights: f32, f16, and q8 where the architecture has it.
+/// The core files of one burn agent's weights: f32, f16 and q8.
 fn core_files(agent: &cawm_trainer::nn::Agent, arch: &ModelArch) -> Vec<(Precision, Vec<u8>)> {
     let tensors = agent_tensors(agent, arch).unwrap();
     let file = |precision: Precision, stored: Vec<StoredTensor>| {
@@ -83,7 +81,7 @@ fn core_files(agent: &cawm_trainer::nn::Agent, arch: &ModelArch) -> Vec<(Precisi
             tensors.iter().map(StoredTensor::f16).collect(),
         ),
     ];
-    if let EncoderArch::Conv { .. } = arch.encoder {
+    {
         let q = cawm_export::quantize::quantize(
             arch,
             tensors

@@ -55,9 +55,6 @@ fn run(args: Vec<String>) -> Result<(), String> {
         }
     }
     let out = out.ok_or("--out is required")?;
-    if (preset, precision) == (Preset::Paper, Precision::Q8) {
-        return Err("--precision q8: the paper preset's ResNet-18 has no q8 format".into());
-    }
     let arch = ModelArch::new(preset, Variant::Byol);
     let file = match precision {
         Precision::Q8 => common::q8::q8_file(&arch, seed),

@@ -3,7 +3,7 @@
 //! `cargo bench -p cawm-core --bench decision` prints p50 / p99 / max per preset and precision
 //! over individually timed `Agent::step` calls (foveation included), after a warm-up. Weights
 //! are the tests' pseudo-random fixture: latency does not depend on their values. `paper`
-//! (ResNet-18, f32 and f16: it has no q8 format) is timed 20 times fewer.
+//! (ResNet-18) is timed 20 times fewer.
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -28,11 +28,11 @@ fn main() {
     );
     for preset in Preset::ALL {
         let arch = ModelArch::new(preset, Variant::Byol);
-        let (precisions, runs): (&[Precision], usize) = match preset {
-            Preset::Paper => (&[Precision::F32, Precision::F16], (runs / 20).max(1)),
-            _ => (&[Precision::F32, Precision::F16, Precision::Q8], runs),
+        let runs = match preset {
+            Preset::Paper => (runs / 20).max(1),
+            _ => runs,
         };
-        for &precision in precisions {
+        for precision in [Precision::F32, Precision::F16, Precision::Q8] {
             let only = std::env::var("ONLY").unwrap_or_default();
             if !only.is_empty() && only != format!("{}-{}", preset.name(), precision.name()) {
                 continue;

@@ -12,7 +12,7 @@ use cawm_core::env::{Cell, OBS_LEN, Scene, foveate};
 use cawm_core::model::{ModelArch, Preset, TensorName, Variant};
 use cawm_core::rng::Rng;
 use cawm_core::weights::q8::for_each_q8_tensor;
-use cawm_core::weights::{DType, Precision, Unsupported, Weights, WeightsError};
+use cawm_core::weights::{DType, Precision, Weights, WeightsError};
 use common::q8::{quantize, write_raw};
 use common::*;
 use quantize::QTensor;
@@ -368,11 +368,13 @@ fn malformed_q8_tensors_are_refused_by_name() {
             name: n("policy.critic.b")
         })
     );
-    // The paper preset has no q8 format.
+    // A paper q8 file without its tensors: the first of its ResNet-18 list is named.
     let paper = ModelArch::new(Preset::Paper, Variant::Byol);
     assert_eq!(
         Weights::from_bytes(&write_raw(&[], &paper)).map(|_| ()),
-        Err(WeightsError::Unsupported(Unsupported::ResNetEncoder))
+        Err(WeightsError::MissingTensor {
+            name: n("encoder.stem.w")
+        })
     );
     // Truncated and cut files fail cleanly at every length.
     let file = write_raw(&golden_tensors(&TINY), &TINY);

@@ -7,7 +7,7 @@ mod common;
 use cawm_core::agent::{Agent, workspace_len, workspace_len_for};
 use cawm_core::env::{Cell, OBS_LEN, Scene, foveate};
 use cawm_core::model::{ModelArch, Preset, Variant};
-use cawm_core::weights::{Precision, Unsupported, Weights, WeightsError};
+use cawm_core::weights::{Precision, Weights};
 use common::*;
 
 const PAPER: ModelArch = ModelArch::new(Preset::Paper, Variant::Byol);
@@ -76,8 +76,90 @@ fn paper_cawm_infers_c_task_with_the_resnet18_context_encoder() {
     assert!(err < 1e-5, "relative logit error {err}");
 }
 
+/// The q8 agent of `arch` (random weights, calibrated on 8 glimpses of other scenes) against
+/// the f32 one on a random walk over a test scene, teacher-forced (the q8 agent embeds the f32
+/// agent's previous action): `(agreeing decisions, decisions, max relative logit error, max
+/// c_task error in units of s_x)`.
+fn q8_against_f32(arch: ModelArch, seed: u64) -> (usize, usize, f32, f32) {
+    let entries = random_weights(&arch, seed);
+    let f32_file = write(&entries, &metadata(&arch, Precision::F32));
+    let q = common::q8::quantize::quantize(
+        &arch,
+        entries
+            .iter()
+            .map(|e| (e.name.as_str(), e.shape.as_slice(), e.values.as_slice())),
+        &common::q8::calibration_glimpses(100 + seed, 8),
+    )
+    .unwrap();
+    let q8_file = common::q8::write_raw(&q, &arch);
+    let q8_weights = Weights::from_bytes(&q8_file).unwrap();
+    assert_eq!(q8_weights.precision(), Precision::Q8);
+    let s_x = q8_weights
+        .tensor("wm.lstm.x_scale")
+        .unwrap()
+        .get(0)
+        .unwrap();
+    let mut ws = [
+        vec![0.0; workspace_len(&arch)],
+        vec![f32::NAN; workspace_len_for(&arch, Precision::Q8)],
+    ];
+    let [w0, w1] = &mut ws;
+    let mut reference = Agent::new(Weights::from_bytes(&f32_file).unwrap(), w0).unwrap();
+    let mut q8 = Agent::new(q8_weights, w1).unwrap();
+    let px = test_scene(seed);
+    let scene = Scene::new(&px).unwrap();
+    let mut obs = [0u8; OBS_LEN];
+    let mut logits = [0.0f32; 81];
+    let (mut same, mut n, mut err, mut ctx_err) = (0, 0, 0.0f32, 0.0f32);
+    let mut rng = cawm_core::rng::Rng::seed(seed);
+    let mut cell = Cell::new(3, 4).unwrap();
+    for t in 0..6 {
+        foveate(&scene, cell, &mut obs);
+        if t == 0 {
+            reference.begin_episode(&obs).unwrap();
+            q8.begin_episode(&obs).unwrap();
+            if let Some(c) = q8.context_q8() {
+                for (&a, &b) in c.iter().zip(reference.context()) {
+                    ctx_err = ctx_err.max((a as f32 - b / s_x).abs());
+                }
+            }
+        }
+        let want = reference.step(&scene, cell).unwrap();
+        let got = q8.step(&scene, cell).unwrap();
+        q8.set_previous_action(want);
+        q8.logits_f32_into(&mut logits);
+        err = err.max(max_rel_err(&logits, reference.logits()));
+        same += usize::from(got == want);
+        n += 1;
+        cell = Cell::clipped(
+            cell.col() as i32 + rng.below(9) as i32 - 4,
+            cell.row() as i32 + rng.below(9) as i32 - 4,
+        );
+    }
+    (same, n, err, ctx_err)
+}
+
 #[test]
-fn paper_runs_whatever_the_workspace_held_and_refuses_q8() {
+fn paper_q8_follows_the_f32_agent() {
+    for (arch, seed) in [(PAPER, 41), (PAPER_CAWM, 42)] {
+        let (same, n, err, ctx) = q8_against_f32(arch, seed);
+        eprintln!(
+            "paper {} q8: {same}/{n} decisions agree, max relative logit error {err:.4}, \
+             max c_task error {ctx:.2} steps of s_x",
+            arch.variant
+        );
+        // Twenty integer convolutions deep: logits within a few percent of their scale
+        // (measured: 0.8% byol, 2.2% cawm).
+        assert!(err < 0.05, "{}: relative logit error {err}", arch.variant);
+        assert!(same * 10 >= n * 8, "{}: {same}/{n}", arch.variant);
+        if arch.variant == Variant::Cawm {
+            assert!(ctx < 4.0, "c_task off by {ctx} steps (measured: 2.1)");
+        }
+    }
+}
+
+#[test]
+fn paper_runs_whatever_the_workspace_held() {
     let file = valid_file(&PAPER, Precision::F32, 33);
     let obs = [90u8; OBS_LEN];
     let mut logits = Vec::new();
@@ -90,9 +172,4 @@ fn paper_runs_whatever_the_workspace_held_and_refuses_q8() {
     }
     assert!(logits[0].iter().all(|v| v.is_finite()));
     assert_eq!(logits[0], logits[1]);
-    // q8 has no ResNet-18 format yet: refused at load with the named reason.
-    assert_eq!(
-        Weights::from_bytes(&common::q8::write_raw(&[], &PAPER)).map(|_| ()),
-        Err(WeightsError::Unsupported(Unsupported::ResNetEncoder))
-    );
 }

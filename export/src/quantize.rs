@@ -38,7 +38,10 @@ use std::collections::BTreeMap;
 use std::fmt;
 
 use cawm_core::env::OBS_LEN;
-use cawm_core::model::{ConvLayer, EncoderArch, LAYER_NORM_EPS, ModelArch, Variant};
+use cawm_core::model::{
+    ConvLayer, EncoderArch, LAYER_NORM_EPS, ModelArch, ResNetArch, ResNetConv, TensorName, Variant,
+    for_each_resnet_conv,
+};
 use cawm_core::weights::DType;
 use cawm_core::weights::q8::{
     FC_OUT_MAX, GATE_FRAC_BITS, LOGIT_FRAC_BITS, NORM_FRAC_BITS, Q8TensorSpec, Requant,
@@ -49,6 +52,11 @@ use cawm_core::weights::q8::{
 /// (larger values saturate): slightly below the maximum, so that one outlier does not coarsen
 /// every other value's step.
 pub const CALIBRATION_QUANTILE: f64 = 0.9999;
+
+/// A ResNet-18's maps are calibrated on every `RESNET_SAMPLE_STRIDE`-th value of each (a
+/// ResNet-18 decision has about 300 000 activations; the quantile of a regular subsample is as
+/// good and keeps 512 observations' worth in memory).
+pub const RESNET_SAMPLE_STRIDE: usize = 4;
 
 /// The largest `noise` context value the LSTM input's scale covers (standard normal draws
 /// beyond it, 6 in 100 000, saturate).
@@ -79,8 +87,6 @@ pub struct QTensor {
 /// Why tensors could not be quantized. Each names the tensor or the input at fault.
 #[derive(Clone, Debug, PartialEq)]
 pub enum QuantizeError {
-    /// The architecture has no q8 format (the ResNet-18 encoder of `paper`).
-    Unsupported(String),
     /// A decision tensor is absent.
     MissingTensor(String),
     /// A tensor of another shape than the architecture's.
@@ -113,7 +119,6 @@ pub enum QuantizeError {
 impl fmt::Display for QuantizeError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            QuantizeError::Unsupported(s) => write!(f, "q8: {s}"),
             QuantizeError::MissingTensor(n) => write!(f, "tensor {n}: missing"),
             QuantizeError::Shape {
                 name,
@@ -143,6 +148,10 @@ pub struct Scales {
     /// `cawm`: input scale of each context convolution (`1/255` for the first), then the
     /// scale of the last one's output (empty for other variants).
     pub context_in: Vec<f64>,
+    /// ResNet-18 (`paper`): the output scale of each convolution, by name (`encoder.stem`,
+    /// `context.encoder.layer1.0.conv2`, ...): after ReLU, the block's output for a `conv2`
+    /// (after the residual add), `i8` steps for a `down`.
+    pub resnet: BTreeMap<String, f64>,
 }
 
 /// The q8 tensors for `arch` from its f32 `tensors` (name, shape, row-major values in the
@@ -182,12 +191,6 @@ impl<'a> Float<'a> {
         arch: &ModelArch,
         tensors: impl IntoIterator<Item = (&'a str, &'a [usize], &'a [f32])>,
     ) -> Result<Float<'a>, QuantizeError> {
-        let EncoderArch::Conv { convs, .. } = arch.encoder else {
-            return Err(QuantizeError::Unsupported(format!(
-                "the {} preset's ResNet-18 encoder has no q8 format",
-                arch.preset
-            )));
-        };
         let given: BTreeMap<&str, (&[usize], &[f32])> =
             tensors.into_iter().map(|(n, s, v)| (n, (s, v))).collect();
         let mut t = BTreeMap::new();
@@ -222,7 +225,10 @@ impl<'a> Float<'a> {
             Some(e) => Err(e),
             None => Ok(Float {
                 arch: *arch,
-                convs: convs.layers().to_vec(),
+                convs: match arch.encoder {
+                    EncoderArch::Conv { convs, .. } => convs.layers().to_vec(),
+                    EncoderArch::ResNet18(_) => Vec::new(),
+                },
                 ctx_convs: arch
                     .context_convs()
                     .map_or(Vec::new(), |c| c.layers().to_vec()),
@@ -237,8 +243,18 @@ impl<'a> Float<'a> {
     }
 
     /// The float encoder on one observation: appends each conv output's and the fc output's
-    /// values to `samples[i]`, writes z.
-    fn encode(&self, obs: &[u8], samples: &mut [Vec<f32>], z: &mut Vec<f32>) {
+    /// values to `samples[i]` (a ResNet-18's to `taps`), writes z.
+    fn encode(
+        &self,
+        obs: &[u8],
+        samples: &mut [Vec<f32>],
+        taps: &mut BTreeMap<String, Vec<f32>>,
+        z: &mut Vec<f32>,
+    ) {
+        if let EncoderArch::ResNet18(r) = self.arch.encoder {
+            *z = self.resnet("encoder", r, obs, taps);
+            return;
+        }
         let size = self.arch.obs_size;
         let mut x = chw(obs, size);
         let mut side = size;
@@ -267,22 +283,36 @@ impl<'a> Float<'a> {
     }
 
     /// `cawm`: the float context encoder on one observation (the core's docs): appends each
-    /// context convolution's outputs to `samples[i]`, returns `c_task`.
-    fn context(&self, obs: &[u8], samples: &mut [Vec<f32>]) -> Vec<f32> {
-        let mut x = chw(obs, self.arch.obs_size);
-        let mut side = self.arch.obs_size;
-        for (i, l) in self.ctx_convs.iter().enumerate() {
-            let w = self.get(&format!("context.encoder.conv{i}.w"));
-            let b = self.get(&format!("context.encoder.conv{i}.b"));
-            x = conv_relu(l, &x, side, w, b);
-            side = l.out_size(side);
-            samples[i].extend_from_slice(&x);
-        }
-        let n = (side * side).max(1);
-        let pooled: Vec<f64> = x
-            .chunks(n)
-            .map(|p| p.iter().map(|&v| v as f64).sum::<f64>() / n as f64)
-            .collect();
+    /// context convolution's outputs to `samples[i]` (a ResNet-18's to `taps`), returns
+    /// `c_task`.
+    fn context(
+        &self,
+        obs: &[u8],
+        samples: &mut [Vec<f32>],
+        taps: &mut BTreeMap<String, Vec<f32>>,
+    ) -> Vec<f32> {
+        let pooled: Vec<f64> = match self.arch.context_resnet() {
+            Some(r) => self
+                .resnet("context.encoder", r, obs, taps)
+                .into_iter()
+                .map(f64::from)
+                .collect(),
+            None => {
+                let mut x = chw(obs, self.arch.obs_size);
+                let mut side = self.arch.obs_size;
+                for (i, l) in self.ctx_convs.iter().enumerate() {
+                    let w = self.get(&format!("context.encoder.conv{i}.w"));
+                    let b = self.get(&format!("context.encoder.conv{i}.b"));
+                    x = conv_relu(l, &x, side, w, b);
+                    side = l.out_size(side);
+                    samples[i].extend_from_slice(&x);
+                }
+                let n = (side * side).max(1);
+                x.chunks(n)
+                    .map(|p| p.iter().map(|&v| v as f64).sum::<f64>() / n as f64)
+                    .collect()
+            }
+        };
         let d = pooled.len().max(1) as f64;
         let mean = pooled.iter().sum::<f64>() / d;
         let var = pooled.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / d;
@@ -302,11 +332,12 @@ impl<'a> Float<'a> {
         let mut z = Vec::new();
         let kc = self.ctx_convs.len();
         let mut ctx_samples: Vec<Vec<f32>> = vec![Vec::new(); kc];
+        let mut taps = BTreeMap::new();
         for obs in calibration.chunks_exact(OBS_LEN) {
-            self.encode(obs, &mut samples, &mut z);
+            self.encode(obs, &mut samples, &mut taps, &mut z);
             samples[k + 1].extend(z.iter().map(|v| v.abs()));
-            if kc > 0 {
-                let c = self.context(obs, &mut ctx_samples);
+            if self.arch.context().is_some() {
+                let c = self.context(obs, &mut ctx_samples, &mut taps);
                 samples[k + 1].extend(c.iter().map(|v| v.abs()));
             }
         }
@@ -337,19 +368,57 @@ impl<'a> Float<'a> {
                     .map(|s| positive(quantile(s, CALIBRATION_QUANTILE), 255.0)),
             );
         }
+        let resnet = taps
+            .into_iter()
+            .map(|(name, mut v)| {
+                let steps = if name.ends_with(".down") {
+                    127.0
+                } else {
+                    255.0
+                };
+                let s = positive(quantile(&mut v, CALIBRATION_QUANTILE), steps);
+                (name, s)
+            })
+            .collect();
         Ok(Scales {
             conv_in,
             fc: positive(maxima[k], FC_OUT_MAX as f64),
             x: positive(x_max, 127.0),
             context_in,
+            resnet,
         })
     }
 
     fn quantize(&self, s: &Scales) -> Result<Vec<QTensor>, QuantizeError> {
         let arch = &self.arch;
         let mut out: BTreeMap<String, (DType, Vec<u8>)> = BTreeMap::new();
+        match arch.encoder {
+            EncoderArch::Conv { .. } => self.quantize_conv_encoder(&mut out, s)?,
+            EncoderArch::ResNet18(r) => {
+                let (s_y, n) = self.quantize_resnet(&mut out, "encoder", r, s)?;
+                // z = the pooled mean in the LSTM input's scale.
+                let name = "encoder.pool.requant";
+                let real = s_y / (n as f64 * s.x);
+                let r = Requant::from_real(real).ok_or_else(|| QuantizeError::Range {
+                    name: name.into(),
+                    what: format!("factor {real} has no fixed-point encoding"),
+                })?;
+                out.insert(name.into(), (DType::I32, le_i32(&[r.multiplier, r.shift])));
+            }
+        }
+        self.quantize_context(&mut out, s)?;
+        self.quantize_decision(out, s)
+    }
+
+    /// The conv encoder's q8 tensors: convolutions and fc (input scale `s_in`, output scale
+    /// `s_out`), and the integer layer norm.
+    fn quantize_conv_encoder(
+        &self,
+        out: &mut BTreeMap<String, (DType, Vec<u8>)>,
+        s: &Scales,
+    ) -> Result<(), QuantizeError> {
+        let arch = &self.arch;
         let k = self.convs.len();
-        // Convolutions and fc: input scale s_in, output scale s_out.
         for i in 0..=k {
             let base = if i < k {
                 format!("encoder.conv{i}")
@@ -357,7 +426,7 @@ impl<'a> Float<'a> {
                 "encoder.fc".to_string()
             };
             let s_out = if i < k { s.conv_in[i + 1] } else { s.fc };
-            layer(&mut out, &base, self, s.conv_in[i], s_out)?;
+            layer(out, &base, self, s.conv_in[i], s_out, None)?;
         }
         // Layer norm.
         let f = arch.feature_dim();
@@ -378,7 +447,16 @@ impl<'a> Float<'a> {
             "encoder.norm.eps".into(),
             (DType::I64, e.to_le_bytes().to_vec()),
         );
-        self.quantize_context(&mut out, s)?;
+        Ok(())
+    }
+
+    /// The rest of [`Float::quantize`]: embedding, LSTM, actor, in file order.
+    fn quantize_decision(
+        &self,
+        mut out: BTreeMap<String, (DType, Vec<u8>)>,
+        s: &Scales,
+    ) -> Result<Vec<QTensor>, QuantizeError> {
+        let arch = &self.arch;
         // Action embedding, in the LSTM input's scale.
         let embed: Vec<i8> = self
             .get("wm.action_embed.w")
@@ -418,7 +496,7 @@ impl<'a> Float<'a> {
         out.insert("wm.lstm.requant".into(), (DType::I32, le_i32(&rq)));
         // Actor: input h in Q15, logits in Q16.
         let logit_scale = 1.0 / (1u64 << LOGIT_FRAC_BITS) as f64;
-        layer(&mut out, "policy.actor", self, h_scale, logit_scale)?;
+        layer(&mut out, "policy.actor", self, h_scale, logit_scale, None)?;
 
         let mut tensors = Vec::new();
         let mut missing = None;
@@ -461,16 +539,23 @@ impl Float<'_> {
         let d = self.arch.context_dim;
         match self.arch.variant {
             Variant::Cawm => {
-                let kc = self.ctx_convs.len();
-                for i in 0..kc {
-                    let base = format!("context.encoder.conv{i}");
-                    layer(out, &base, self, s.context_in[i], s.context_in[i + 1])?;
-                }
-                let mut side = self.arch.obs_size;
-                for l in &self.ctx_convs {
-                    side = l.out_size(side);
-                }
-                let n = (side * side) as f64;
+                // The scale of the last map and its positions per channel.
+                let (last, n) = match self.arch.context_resnet() {
+                    Some(r) => self.quantize_resnet(out, "context.encoder", r, s)?,
+                    None => {
+                        let kc = self.ctx_convs.len();
+                        for i in 0..kc {
+                            let base = format!("context.encoder.conv{i}");
+                            layer(out, &base, self, s.context_in[i], s.context_in[i + 1], None)?;
+                        }
+                        let mut side = self.arch.obs_size;
+                        for l in &self.ctx_convs {
+                            side = l.out_size(side);
+                        }
+                        (s.context_in[kc], side * side)
+                    }
+                };
+                let n = n as f64;
                 let g = to_i32(
                     (1u64 << NORM_FRAC_BITS) as f64 / s.x,
                     "context.norm.w",
@@ -478,7 +563,7 @@ impl Float<'_> {
                 )?;
                 out.insert("context.norm.w".into(), (DType::I32, le_i32(&vec![g; d])));
                 out.insert("context.norm.b".into(), (DType::I32, le_i32(&vec![0; d])));
-                let unit = s.context_in[kc] / n;
+                let unit = last / n;
                 let e = ((d * d) as f64 * LAYER_NORM_EPS as f64 / (unit * unit))
                     .round()
                     .min((1u64 << 62) as f64) as i64;
@@ -499,6 +584,215 @@ impl Float<'_> {
         }
         Ok(())
     }
+
+    /// A ResNet-18's q8 tensors under `prefix` (formats in `cawm_core::weights::q8`): each
+    /// convolution from its input's scale to its calibrated output scale, each `conv2` with
+    /// its shortcut's rescaling. Returns the last block's output scale and positions per channel.
+    fn quantize_resnet(
+        &self,
+        out: &mut BTreeMap<String, (DType, Vec<u8>)>,
+        prefix: &str,
+        r: ResNetArch,
+        s: &Scales,
+    ) -> Result<(f64, usize), QuantizeError> {
+        let scale = |name: &str| {
+            s.resnet.get(name).copied().ok_or_else(|| {
+                QuantizeError::Calibration(format!("no calibrated scale for {name}"))
+            })
+        };
+        let mut side = self.arch.obs_size;
+        // The scale of the current map, and of the current block's input (the projection,
+        // after conv2 in file order, reads the block input too).
+        let (mut s_x, mut s_block) = (1.0 / 255.0, 1.0 / 255.0);
+        let mut result = Ok(());
+        for_each_resnet_conv(TensorName::new(prefix), r, &mut |name, l, role| {
+            if result.is_err() {
+                return;
+            }
+            let name = name.as_str();
+            let conv1 = name.replace(".conv2", ".conv1");
+            result = match role {
+                ResNetConv::Stem => {
+                    scale(name).and_then(|s_out| layer(out, name, self, s_x, s_out, None))
+                }
+                ResNetConv::Conv1 | ResNetConv::Down => {
+                    if role == ResNetConv::Conv1 {
+                        s_block = s_x;
+                    }
+                    scale(name).and_then(|s_out| layer(out, name, self, s_block, s_out, None))
+                }
+                ResNetConv::Conv2 => {
+                    // The shortcut: the projection (after conv2 in file order, so by name) or
+                    // the block input.
+                    let down = name.replace(".conv2", ".down");
+                    let skip = s.resnet.get(&down).copied().unwrap_or(s_block);
+                    scale(&conv1)
+                        .and_then(|s_in| layer(out, name, self, s_in, scale(name)?, Some(skip)))
+                }
+            };
+            match role {
+                ResNetConv::Stem => {
+                    s_x = scale(name).unwrap_or(s_x);
+                    side = ResNetArch::pool_out_size(l.out_size(side));
+                }
+                // conv1 carries the block's stride.
+                ResNetConv::Conv1 => side = l.out_size(side),
+                ResNetConv::Conv2 => s_x = scale(name).unwrap_or(s_x),
+                ResNetConv::Down => {}
+            }
+        });
+        result?;
+        Ok((s_x, side * side))
+    }
+
+    /// The float ResNet-18 under `prefix` on one observation, as the core computes it
+    /// (`nn::resnet`): appends every `RESNET_SAMPLE_STRIDE`-th value of each convolution's
+    /// output to `taps[name]` (after ReLU; a `conv2`'s after the residual add; a `down`'s as
+    /// magnitudes) and returns the pooled feature.
+    fn resnet(
+        &self,
+        prefix: &str,
+        r: ResNetArch,
+        obs: &[u8],
+        taps: &mut BTreeMap<String, Vec<f32>>,
+    ) -> Vec<f32> {
+        let mut tap = |name: &str, v: &[f32]| {
+            let t = taps.entry(name.to_string()).or_default();
+            t.extend(v.iter().step_by(RESNET_SAMPLE_STRIDE).map(|x| x.abs()));
+        };
+        let conv = |name: &str, l: &ConvLayer, x: &[f32], side: usize| {
+            let (w, b) = (
+                self.get(&format!("{name}.w")),
+                self.get(&format!("{name}.b")),
+            );
+            conv_f32(l, x, side, w, b)
+        };
+        let size = self.arch.obs_size;
+        let stem = format!("{prefix}.stem");
+        let mut y = conv(&stem, &r.stem, &chw(obs, size), size);
+        relu(&mut y);
+        tap(&stem, &y);
+        let s = r.stem.out_size(size);
+        let mut side = ResNetArch::pool_out_size(s);
+        let mut x = max_pool_f32(&y, r.stem.out_channels, s, side);
+        for stage in 0..4 {
+            for j in 0..r.blocks[stage] {
+                let b = r.block(stage, j);
+                let base = format!("{prefix}.layer{}.{j}", stage + 1);
+                let (c1, c2, d) = (
+                    format!("{base}.conv1"),
+                    format!("{base}.conv2"),
+                    format!("{base}.down"),
+                );
+                let mut t = conv(&c1, &b.conv1, &x, side);
+                relu(&mut t);
+                tap(&c1, &t);
+                let os = b.conv1.out_size(side);
+                let skip = match b.down {
+                    Some(l) => {
+                        let v = conv(&d, &l, &x, side);
+                        tap(&d, &v);
+                        v
+                    }
+                    None => x,
+                };
+                let mut y = conv(&c2, &b.conv2, &t, os);
+                for (v, s) in y.iter_mut().zip(&skip) {
+                    *v = (*v + s).max(0.0);
+                }
+                tap(&c2, &y);
+                x = y;
+                side = os;
+            }
+        }
+        let n = (side * side).max(1);
+        x.chunks(n)
+            .map(|p| p.iter().sum::<f32>() / n as f32)
+            .collect()
+    }
+}
+
+fn relu(v: &mut [f32]) {
+    for x in v {
+        *x = x.max(0.0);
+    }
+}
+
+/// `conv(x, w) + b` on `[c, side, side]` f32 planes, by im2col patches and 8-lane dot products
+/// (fast enough to calibrate a ResNet-18 on hundreds of observations).
+fn conv_f32(l: &ConvLayer, x: &[f32], side: usize, w: &[f32], b: &[f32]) -> Vec<f32> {
+    let os = l.out_size(side);
+    let (k, st, p) = (l.kernel, l.stride, l.padding as isize);
+    let kk = l.in_channels * k * k;
+    let mut patch = vec![0.0f32; kk];
+    let mut y = vec![0.0f32; l.out_channels * os * os];
+    for oy in 0..os {
+        for ox in 0..os {
+            for c in 0..l.in_channels {
+                for ky in 0..k {
+                    let iy = (oy * st + ky) as isize - p;
+                    for kx in 0..k {
+                        let ix = (ox * st + kx) as isize - p;
+                        let inside = iy >= 0 && ix >= 0 && iy < side as isize && ix < side as isize;
+                        patch[(c * k + ky) * k + kx] = if inside {
+                            x[(c * side + iy as usize) * side + ix as usize]
+                        } else {
+                            0.0
+                        };
+                    }
+                }
+            }
+            for (o, wr) in w.chunks_exact(kk).enumerate() {
+                y[(o * os + oy) * os + ox] = b[o] + dot8(wr, &patch);
+            }
+        }
+    }
+    y
+}
+
+/// A dot product in 8 lanes (vectorizes without reassociating a single sum).
+fn dot8(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// The ResNet stem's max-pool (`ResNetArch::POOL_*`) over the taps inside each window.
+fn max_pool_f32(x: &[f32], channels: usize, side: usize, os: usize) -> Vec<f32> {
+    let (k, st, p) = (
+        ResNetArch::POOL_KERNEL,
+        ResNetArch::POOL_STRIDE,
+        ResNetArch::POOL_PADDING as isize,
+    );
+    let mut y = vec![f32::NEG_INFINITY; channels * os * os];
+    for c in 0..channels {
+        for oy in 0..os {
+            for ox in 0..os {
+                let m = &mut y[(c * os + oy) * os + ox];
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let iy = (oy * st + ky) as isize - p;
+                        let ix = (ox * st + kx) as isize - p;
+                        if iy >= 0 && ix >= 0 && iy < side as isize && ix < side as isize {
+                            *m = m.max(x[(c * side + iy as usize) * side + ix as usize]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    y
 }
 
 /// An HWC `u8` observation as CHW f32 planes in `[0, 1]`.
@@ -515,13 +809,15 @@ fn chw(obs: &[u8], size: usize) -> Vec<f32> {
 }
 
 /// `base.w` (I8, per-row scales), `base.b` (I32, scale `s_in * s_w[o]`), `base.requant`
-/// (`s_in * s_w[o] / s_out`).
+/// (`s_in * s_w[o] / s_out`; with a residual shortcut of scale `s_skip`, rows
+/// `(M, M_s, shift)`, `M_s` encoding `s_skip / s_out` with the same shift).
 fn layer(
     out: &mut BTreeMap<String, (DType, Vec<u8>)>,
     base: &str,
     net: &Float<'_>,
     s_in: f64,
     s_out: f64,
+    s_skip: Option<f64>,
 ) -> Result<(), QuantizeError> {
     let (w_name, b_name, rq_name) = (
         format!("{base}.w"),
@@ -536,14 +832,19 @@ fn layer(
     for o in 0..rows {
         let acc_scale = s_in * sw[o];
         bq.push(to_i32(b[o] as f64 / acc_scale, &b_name, "bias")?);
-        let r = Requant::from_real(acc_scale / s_out).ok_or_else(|| QuantizeError::Range {
+        let mut m = [0i32; 2];
+        let reals = [acc_scale / s_out, s_skip.unwrap_or(1.0) / s_out];
+        let reals = if s_skip.is_some() {
+            &reals[..]
+        } else {
+            &reals[..1]
+        };
+        let shift = Requant::shared_into(reals, &mut m).ok_or_else(|| QuantizeError::Range {
             name: rq_name.clone(),
-            what: format!(
-                "row {o}: factor {} has no fixed-point encoding",
-                acc_scale / s_out
-            ),
+            what: format!("row {o}: factors {reals:?} have no fixed-point encoding"),
         })?;
-        rq.extend([r.multiplier, r.shift]);
+        rq.extend(&m[..reals.len()]);
+        rq.push(shift);
     }
     out.insert(w_name, (DType::I8, le_i8(&wq)));
     out.insert(b_name, (DType::I32, le_i32(&bq)));
@@ -697,10 +998,11 @@ mod tests {
             quantize(&arch, view(&bad), &calib).unwrap_err().to_string(),
             "tensor encoder.conv0.w: element 3 is NaN or infinite"
         );
-        let paper = ModelArch::new(Preset::Paper, Variant::Byol);
+        // Tensors of another architecture are refused by name.
+        let small = ModelArch::new(Preset::Small, Variant::Byol);
         assert!(matches!(
-            quantize(&paper, view(&t), &calib),
-            Err(QuantizeError::Unsupported(_))
+            quantize(&small, view(&t), &calib),
+            Err(QuantizeError::Shape { .. })
         ));
     }
 }

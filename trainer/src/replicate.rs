@@ -58,8 +58,9 @@ pub struct ReplicateArgs {
     /// Network size preset of every run.
     #[arg(long, default_value = "small")]
     pub preset: String,
-    /// `key=value` config overrides passed to every run (`cawm-train train --set`).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
+    /// `key=value` config overrides passed to every run (`cawm-train train --set`);
+    /// `variant:key=value` passes one to that variant's runs only.
+    #[arg(long = "set", value_name = "[VARIANT:]KEY=VALUE")]
     pub set: Vec<String>,
     /// Write the summary of the runs already in --out, start nothing.
     #[arg(long)]
@@ -177,6 +178,26 @@ pub fn differing_fields(a: &TrainConfig, b: &TrainConfig) -> Vec<String> {
         .collect()
 }
 
+/// `variant:key=value` split into its variant and `key=value` (`None` for an override without
+/// a variant). Only a `:` before the `=` counts, so values may contain one.
+fn scoped(kv: &str) -> Option<(&str, &str)> {
+    let key_end = kv.find('=').unwrap_or(kv.len());
+    let colon = kv[..key_end].find(':')?;
+    Some((&kv[..colon], &kv[colon + 1..]))
+}
+
+/// The `--set` overrides of one variant's runs: the unscoped ones and those scoped to it. A
+/// scoped override (`cawm:dino_pretrain_steps=3000`) changes one variant and leaves the others'
+/// configs those of runs made without it, so their finished runs are still skipped.
+pub fn overrides_for(set: &[String], variant: &str) -> Vec<String> {
+    set.iter()
+        .filter_map(|kv| match scoped(kv) {
+            None => Some(kv.clone()),
+            Some((v, rest)) => (v == variant).then(|| rest.to_string()),
+        })
+        .collect()
+}
+
 /// The config `cawm-train train` resolves for one cell of the grid.
 pub fn expected_config(
     args: &ReplicateArgs,
@@ -191,7 +212,7 @@ pub fn expected_config(
         episodes: Some(args.episodes),
         resume: false,
         config: None,
-        set: args.set.clone(),
+        set: overrides_for(&args.set, &spec.variant),
         stop_after: None,
         quiet: true,
     };
@@ -279,8 +300,8 @@ fn spawn(
             let t: Vec<String> = args.tasks.iter().map(u16::to_string).collect();
             cmd.args(["--tasks", &t.join(",")]);
         }
-        for kv in &args.set {
-            cmd.args(["--set", kv]);
+        for kv in overrides_for(&args.set, &spec.variant) {
+            cmd.args(["--set", &kv]);
         }
     }
     cmd.env("RAYON_NUM_THREADS", threads.to_string())
@@ -315,6 +336,13 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
         if Variant::from_name(v).is_none() {
             return Err(ReplicateError::Usage(format!(
                 "--variants: {v}: expected cawm, byol, oracle or noise"
+            )));
+        }
+    }
+    for (v, _) in args.set.iter().filter_map(|kv| scoped(kv)) {
+        if Variant::from_name(v).is_none() {
+            return Err(ReplicateError::Usage(format!(
+                "--set {v}:...: {v} is not a variant (expected cawm, byol, oracle or noise)"
             )));
         }
     }
@@ -919,6 +947,55 @@ mod tests {
             summary_only: false,
             train_bin: None,
         }
+    }
+
+    #[test]
+    fn scoped_overrides_reach_their_variant_only() {
+        let set: Vec<String> = [
+            "eval_every_episodes=200",
+            "cawm:dino_pretrain_steps=3000",
+            "context_weights=C:/w.safetensors",
+        ]
+        .map(String::from)
+        .to_vec();
+        assert_eq!(
+            overrides_for(&set, "cawm"),
+            [
+                "eval_every_episodes=200",
+                "dino_pretrain_steps=3000",
+                "context_weights=C:/w.safetensors"
+            ]
+        );
+        assert_eq!(
+            overrides_for(&set, "byol"),
+            [
+                "eval_every_episodes=200",
+                "context_weights=C:/w.safetensors"
+            ]
+        );
+        let dir = std::env::temp_dir().join(format!("cawm-scoped-{}", std::process::id()));
+        let mut a = args(&dir);
+        a.set = vec!["byol:dino_pretrain_steps=7".into()];
+        let spec = |v: &str| RunSpec {
+            variant: v.into(),
+            seed: 0,
+        };
+        assert_eq!(
+            expected_config(&a, &spec("byol"))
+                .unwrap()
+                .dino_pretrain_steps,
+            7
+        );
+        assert_eq!(
+            expected_config(&a, &spec("noise"))
+                .unwrap()
+                .dino_pretrain_steps,
+            0
+        );
+        a.set = vec!["bayol:dino_pretrain_steps=7".into()];
+        let err = run(&a, &mut std::io::sink()).unwrap_err().to_string();
+        assert!(err.contains("bayol is not a variant"), "{err}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -24,8 +24,7 @@
 //! length and inputs give bit-identical logits on every run, whatever the workspace held before.
 //!
 //! Every preset runs on this API: the conv encoders of `tiny` and `small`, and the `paper`
-//! preset's ResNet-18 (`nn::resnet`, also its `cawm` context encoder) in f32 and f16 (a `paper`
-//! q8 file is refused at load: ResNet-18 has no q8 format yet).
+//! preset's ResNet-18 (`nn::resnet`, also its `cawm` context encoder), in every precision.
 //!
 //! A `q8` file runs the same API in integer arithmetic (`agent::q8`, formats in
 //! [`crate::weights::q8`]): the same inputs give the same integer logits on every platform.
@@ -70,7 +69,7 @@ use crate::nn::pool::global_avg_pool;
 use crate::nn::resnet::resnet18;
 use crate::rng::Rng;
 use crate::weights::q8::LOGIT_FRAC_BITS;
-use crate::weights::{ConvTensors, Precision, Unsupported, Weights};
+use crate::weights::{ConvTensors, Precision, Weights};
 use q8::Q8Layout;
 use workspace::Layout;
 
@@ -92,10 +91,6 @@ impl<'w, 'ws> Agent<'w, 'ws> {
     /// [`workspace_len`] covers for every precision (its contents do not matter).
     pub fn new(weights: Weights<'w>, workspace: &'ws mut [f32]) -> Result<Self, AgentError> {
         let arch = *weights.arch();
-        if let (EncoderArch::ResNet18(_), Precision::Q8) = (arch.encoder, weights.precision()) {
-            // The loader refuses such a file already; an agent never runs one.
-            return Err(Unsupported::ResNetEncoder.into());
-        }
         let layout = Layout::new(&arch);
         let q8 = (weights.precision() == Precision::Q8).then(|| Q8Layout::new(&arch));
         let needed = workspace_len_for(&arch, weights.precision());

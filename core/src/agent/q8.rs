@@ -8,13 +8,15 @@
 //! gates (`i32`, Q12) and the 81 logits (`i32`, Q16). Every region starts on a word.
 
 use super::workspace::{conv_regions, max};
-use crate::model::{ConvStack, EncoderArch, ModelArch};
+use crate::model::{ContextEncoderArch, ConvStack, EncoderArch, ModelArch, ResNetArch};
 use crate::nn::conv::Input;
 use crate::nn::q8::as_i8;
 use crate::nn::q8::conv::{Input as Q8Input, MR, conv2d_relu_q8, window_to_chw};
 use crate::nn::q8::linear::linear_q8;
 use crate::nn::q8::lstm::lstm_cell_q8;
 use crate::nn::q8::norm::layer_norm_q8;
+use crate::nn::q8::resnet::resnet18_q8;
+use crate::nn::q8::{requant, requant_row};
 use crate::rng::Rng;
 use crate::weights::ConvTensors;
 use crate::weights::q8::FC_OUT_MAX;
@@ -35,22 +37,38 @@ pub(crate) struct Q8Layout {
     pub(crate) total: usize,
 }
 
+/// A ResNet-18's regions (`nn::resnet::regions`, as `u8` maps): its scratch in the even region,
+/// its block-input map in the odd one, its patches (bytes) in the `i16` patch scratch.
+const fn resnet_regions(resnet: &ResNetArch, obs_size: usize, mut r: [usize; 4]) -> [usize; 4] {
+    let [scratch, map, patches] = crate::nn::resnet::regions(resnet, obs_size);
+    r[0] = max(r[0], scratch);
+    r[1] = max(r[1], map);
+    r[2] = max(r[2], patches.div_ceil(2));
+    r
+}
+
 /// Words holding `bytes` bytes.
 const fn words(bytes: usize) -> usize {
     bytes.div_ceil(4)
 }
 
 impl Q8Layout {
-    /// The layout for `arch` (conv encoders; the ResNet-18 encoder gets empty encoder regions).
+    /// The layout for `arch`.
     pub(crate) const fn new(arch: &ModelArch) -> Q8Layout {
         let mut r = [0; 4];
-        if let EncoderArch::Conv { convs, .. } = arch.encoder {
-            r = conv_regions(convs, arch.obs_size, MR, r);
-            r[2] = max(r[2], convs.flat_dim(arch.obs_size));
+        match arch.encoder {
+            EncoderArch::Conv { convs, .. } => {
+                r = conv_regions(convs, arch.obs_size, MR, r);
+                r[2] = max(r[2], convs.flat_dim(arch.obs_size));
+            }
+            EncoderArch::ResNet18(resnet) => r = resnet_regions(&resnet, arch.obs_size, r),
         }
         // The context encoder (`cawm`) runs in the same regions at an episode start.
         if let Some(convs) = arch.context_convs() {
             r = conv_regions(convs, arch.obs_size, MR, r);
+        }
+        if let Some(resnet) = arch.context_resnet() {
+            r = resnet_regions(&resnet, arch.obs_size, r);
         }
         let [even, odd, patches, wide] = r;
         let patches = max(patches, arch.lstm.input_dim);
@@ -145,7 +163,7 @@ pub(crate) fn set_noise(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, rng: &mut
 /// the integer layer norm into the LSTM input (formats in [`crate::weights::q8`]).
 pub(crate) fn infer_context(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, input: &Input<'_>) {
     let arch = *w.arch();
-    let Some(convs) = arch.context_convs() else {
+    let Some(ctx) = arch.context() else {
         return;
     };
     let words = as_words(&mut ws[..l.total]);
@@ -159,22 +177,40 @@ pub(crate) fn infer_context(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, input
     let odd: &mut [u8] = bytemuck::cast_slice_mut(odd);
     let wide: &mut [i16] = bytemuck::cast_slice_mut(wide);
     let patches: &mut [i16] = bytemuck::cast_slice_mut(patches);
-    let out_even = conv_stack_q8(
-        &convs,
-        &w.ctx_convs,
-        &w.q8.ctx_conv_rq,
-        input,
-        arch.obs_size,
-        (&mut *even, &mut *odd),
-        (&mut *wide, &mut *patches),
-    );
-    let side = convs.out_size(arch.obs_size);
-    let n = side * side;
     let d = arch.context_dim;
-    let out: &[u8] = if out_even { even } else { odd };
     let sums = &mut fc[..d];
-    for (s, plane) in sums.iter_mut().zip(out.chunks_exact(n)) {
-        *s = plane.iter().map(|&v| v as i32).sum();
+    match ctx.encoder {
+        ContextEncoderArch::PooledConv { convs } => {
+            let out_even = conv_stack_q8(
+                &convs,
+                &w.ctx_convs,
+                &w.q8.ctx_conv_rq,
+                input,
+                arch.obs_size,
+                (&mut *even, &mut *odd),
+                (&mut *wide, &mut *patches),
+            );
+            let side = convs.out_size(arch.obs_size);
+            let n = side * side;
+            let out: &[u8] = if out_even { even } else { odd };
+            for (s, plane) in sums.iter_mut().zip(out.chunks_exact(n)) {
+                *s = plane.iter().map(|&v| v as i32).sum();
+            }
+        }
+        ContextEncoderArch::ResNet18(resnet) => {
+            let glimpse = q8_input(input);
+            let size = arch.obs_size;
+            resnet18_q8(
+                &resnet,
+                &w.ctx_resnet,
+                &glimpse,
+                size,
+                even,
+                odd,
+                patches,
+                sums,
+            );
+        }
     }
     let at = arch.feature_dim() + arch.action_embed_dim;
     layer_norm_q8(
@@ -198,25 +234,7 @@ fn conv_stack_q8(
     (even, odd): (&mut [u8], &mut [u8]),
     (wide, patches): (&mut [i16], &mut [i16]),
 ) -> bool {
-    let glimpse = match *input {
-        Input::Hwc {
-            pixels,
-            width,
-            height,
-            x0,
-            y0,
-            side,
-        } => Q8Input::Hwc {
-            pixels,
-            width,
-            height,
-            x0,
-            y0,
-            side,
-        },
-        // The agent only ever passes glimpses of u8 images.
-        Input::Chw { side, .. } => Q8Input::Chw { data: &[], side },
-    };
+    let glimpse = q8_input(input);
     // The glimpse as CHW planes in the odd region (free until the second convolution).
     window_to_chw(&glimpse, odd);
     let channels = convs.layer(0).in_channels;
@@ -251,6 +269,29 @@ fn conv_stack_q8(
     convs.num_layers() % 2 == 1
 }
 
+/// The agent's glimpse (a window of a `u8` image) as the q8 kernels' input.
+fn q8_input<'a>(input: &Input<'a>) -> Q8Input<'a> {
+    match *input {
+        Input::Hwc {
+            pixels,
+            width,
+            height,
+            x0,
+            y0,
+            side,
+        } => Q8Input::Hwc {
+            pixels,
+            width,
+            height,
+            x0,
+            y0,
+            side,
+        },
+        // The agent only ever passes glimpses of u8 images.
+        Input::Chw { side, .. } => Q8Input::Chw { data: &[], side },
+    }
+}
+
 /// The Q16 logits of the last decision.
 pub(crate) fn logits<'a>(ws: &'a [f32], l: &Q8Layout) -> &'a [i32] {
     &as_words_ref(ws)[l.logits..l.total]
@@ -275,8 +316,7 @@ pub(crate) fn argmax(logits: &[i32]) -> usize {
     best
 }
 
-/// One integer forward pass of the decision network into the workspace (a conv encoder and a
-/// validated q8 file: the agent checked both).
+/// One integer forward pass of the decision network into the workspace (a validated q8 file).
 pub(crate) fn forward(
     w: &Weights<'_>,
     ws: &mut [f32],
@@ -285,9 +325,7 @@ pub(crate) fn forward(
     prev_action: usize,
 ) {
     let arch = *w.arch();
-    let EncoderArch::Conv { convs, feature_dim } = arch.encoder else {
-        return;
-    };
+    let feature_dim = arch.feature_dim();
     let words = as_words(&mut ws[..l.total]);
     let (even, rest) = words.split_at_mut(l.odd);
     let (odd, rest) = rest.split_at_mut(l.wide - l.odd);
@@ -307,38 +345,52 @@ pub(crate) fn forward(
     let x = &mut x[..arch.lstm.input_dim];
     let h = &mut h[..arch.lstm.hidden];
 
-    let out_even = conv_stack_q8(
-        &convs,
-        &w.convs,
-        &w.q8.conv_rq,
-        input,
-        arch.obs_size,
-        (&mut *even, &mut *odd),
-        (&mut *wide, &mut *patches),
-    );
-    let flat_len = convs.flat_dim(arch.obs_size);
-    let flat = if out_even {
-        &even[..flat_len]
-    } else {
-        &odd[..flat_len]
-    };
     let fc = &mut fc[..feature_dim];
-    linear_q8(
-        w.fc_w.bytes(),
-        w.fc_b.bytes(),
-        w.q8.fc_rq.bytes(),
-        flat,
-        fc,
-        (0, FC_OUT_MAX as i64),
-    );
     let (z, rest) = x.split_at_mut(feature_dim);
-    layer_norm_q8(
-        w.norm_w.bytes(),
-        w.norm_b.bytes(),
-        w.q8.norm_eps.bytes(),
-        fc,
-        z,
-    );
+    match arch.encoder {
+        EncoderArch::Conv { convs, .. } => {
+            let out_even = conv_stack_q8(
+                &convs,
+                &w.convs,
+                &w.q8.conv_rq,
+                input,
+                arch.obs_size,
+                (&mut *even, &mut *odd),
+                (&mut *wide, &mut *patches),
+            );
+            let flat_len = convs.flat_dim(arch.obs_size);
+            let flat = if out_even {
+                &even[..flat_len]
+            } else {
+                &odd[..flat_len]
+            };
+            linear_q8(
+                w.fc_w.bytes(),
+                w.fc_b.bytes(),
+                w.q8.fc_rq.bytes(),
+                flat,
+                fc,
+                (0, FC_OUT_MAX as i64),
+            );
+            layer_norm_q8(
+                w.norm_w.bytes(),
+                w.norm_b.bytes(),
+                w.q8.norm_eps.bytes(),
+                fc,
+                z,
+            );
+        }
+        EncoderArch::ResNet18(resnet) => {
+            let glimpse = q8_input(input);
+            let size = arch.obs_size;
+            resnet18_q8(&resnet, &w.resnet, &glimpse, size, even, odd, patches, fc);
+            // z = the pooled mean in the LSTM input's scale: S_c * s_y / (N s_x).
+            let (m, shift) = requant_row(w.q8.pool_rq.bytes(), 0);
+            for (q, &s) in z.iter_mut().zip(fc.iter()) {
+                *q = requant(s as i64, m, shift).clamp(0, 127) as i8;
+            }
+        }
+    }
     let e = arch.action_embed_dim;
     let row = &w.embed.bytes()[prev_action * e..(prev_action + 1) * e];
     for (d, &s) in rest[..e].iter_mut().zip(row) {

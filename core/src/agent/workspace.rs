@@ -124,7 +124,7 @@ impl Layout {
 /// assert_eq!(WORKSPACE.len(), workspace_len(&TINY));
 /// ```
 ///
-/// The `paper` preset (ResNet-18) needs about 0.9 MB (f32 and f16; its q8 is not supported):
+/// The `paper` preset (ResNet-18) needs about 0.9 MB (q8 less):
 ///
 /// ```
 /// use cawm_core::agent::workspace_len;

@@ -588,15 +588,37 @@ fn resnet_convs(
     resnet: ResNetArch,
     conv: &mut dyn FnMut(TensorName, ConvLayer),
 ) {
-    conv(prefix.join("stem"), resnet.stem);
+    for_each_resnet_conv(prefix, resnet, &mut |name, layer, _| conv(name, layer));
+}
+
+/// The place of a convolution in a ResNet-18 (it fixes what follows it: see `weights::q8`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ResNetConv {
+    /// The 7x7 stem, then ReLU and the max-pool.
+    Stem,
+    /// A block's first convolution, then ReLU.
+    Conv1,
+    /// A block's second convolution, then the residual add and ReLU.
+    Conv2,
+    /// The projection shortcut (no ReLU).
+    Down,
+}
+
+/// [`resnet_convs`] with each convolution's role, in file order.
+pub fn for_each_resnet_conv(
+    prefix: TensorName,
+    resnet: ResNetArch,
+    conv: &mut dyn FnMut(TensorName, ConvLayer, ResNetConv),
+) {
+    conv(prefix.join("stem"), resnet.stem, ResNetConv::Stem);
     for stage in 0..4 {
         for block in 0..resnet.blocks[stage] {
             let base = prefix.join("layer").index(stage + 1).join("").index(block);
             let b = resnet.block(stage, block);
-            conv(base.join("conv1"), b.conv1);
-            conv(base.join("conv2"), b.conv2);
+            conv(base.join("conv1"), b.conv1, ResNetConv::Conv1);
+            conv(base.join("conv2"), b.conv2, ResNetConv::Conv2);
             if let Some(down) = b.down {
-                conv(base.join("down"), down);
+                conv(base.join("down"), down, ResNetConv::Down);
             }
         }
     }
@@ -730,6 +752,17 @@ impl ModelArch {
     pub const fn context(&self) -> Option<ContextArch> {
         match self.variant {
             Variant::Cawm => Some(ContextArch::new(self.preset)),
+            _ => None,
+        }
+    }
+
+    /// The ResNet-18 context encoder (`cawm` on `paper`); `None` otherwise.
+    pub const fn context_resnet(&self) -> Option<ResNetArch> {
+        match self.context() {
+            Some(ContextArch {
+                encoder: ContextEncoderArch::ResNet18(resnet),
+                ..
+            }) => Some(resnet),
             _ => None,
         }
     }

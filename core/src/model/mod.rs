@@ -10,5 +10,6 @@ pub mod arch;
 pub use arch::{
     BasicBlockArch, ContextArch, ContextEncoderArch, ConvLayer, ConvStack, EncoderArch,
     LAYER_NORM_EPS, LstmArch, MAX_CONV_LAYERS, MAX_RESNET_BLOCKS, ModelArch, ORACLE_TABLE_ROWS,
-    Preset, ResNetArch, START_TOKEN, TensorName, TensorSpec, Variant,
+    Preset, ResNetArch, ResNetConv, START_TOKEN, TensorName, TensorSpec, Variant,
+    for_each_resnet_conv,
 };

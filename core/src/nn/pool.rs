@@ -1,4 +1,4 @@
-//! Pooling on `[channels, side, side]` f32 planes: the max-pool after the ResNet stem, and the
+//! Pooling on `[channels, side, side]` planes (f32; the max-pool also on q8's `u8`): the max-pool after the ResNet stem, and the
 //! global average pooling that turns a feature map into one value per channel.
 
 /// `out[c, oy, ox] = max` of the `kernel x kernel` window at `(oy * stride - padding,
@@ -10,12 +10,12 @@
 ///
 /// - `x`: `[channels, side, side]`
 /// - `out`: `[channels, out_side, out_side]`, `out_side = (side + 2 * padding - kernel) / stride + 1`
-pub(crate) fn max_pool2d(
-    x: &[f32],
+pub(crate) fn max_pool2d<T: Copy + PartialOrd>(
+    x: &[T],
     channels: usize,
     side: usize,
     (kernel, stride, padding): (usize, usize, usize),
-    out: &mut [f32],
+    out: &mut [T],
 ) {
     let os = (side + 2 * padding - kernel) / stride + 1;
     // The valid taps `a..b` of the window starting at output index `o` on one axis.
@@ -32,10 +32,13 @@ pub(crate) fn max_pool2d(
             let (ya, yb) = taps(oy);
             for ox in 0..os {
                 let (xa, xb) = taps(ox);
-                let mut m = f32::NEG_INFINITY;
+                // The first tap inside, then the larger ones (f32 and the q8 path's u8 alike).
+                let mut m = plane[ya * side + xa];
                 for row in plane[ya * side..yb * side].chunks_exact(side) {
                     for &v in &row[xa..xb] {
-                        m = m.max(v);
+                        if v > m {
+                            m = v;
+                        }
                     }
                 }
                 dst[oy * os + ox] = m;
@@ -76,6 +79,11 @@ mod tests {
         let neg: [f32; 16] = core::array::from_fn(|i| -(i as f32));
         max_pool2d(&neg, 1, 4, (3, 2, 1), &mut out);
         assert_eq!(out, [-0.0, -1.0, -4.0, -5.0]);
+        // The same on u8 planes (the q8 path).
+        let x: [u8; 16] = core::array::from_fn(|i| 200 - 3 * i as u8);
+        let mut out = [0u8; 4];
+        max_pool2d(&x, 1, 4, (3, 2, 1), &mut out);
+        assert_eq!(out, [200, 197, 188, 185]);
     }
 
     #[test]

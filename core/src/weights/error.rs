@@ -10,11 +10,8 @@ use core::fmt;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Unsupported {
     /// A `q8` file for an architecture whose integer accumulators could overflow `i32` (no
-    /// preset with a conv encoder; see `weights::q8`).
+    /// shipped preset; see `weights::q8`).
     Q8Precision,
-    /// A `q8` file of the ResNet-18 encoder (`paper` preset): ResNet-18 runs in f32 and f16,
-    /// it has no q8 format yet.
-    ResNetEncoder,
 }
 
 impl fmt::Display for Unsupported {
@@ -22,9 +19,6 @@ impl fmt::Display for Unsupported {
         f.write_str(match self {
             Unsupported::Q8Precision => {
                 "q8 precision is not supported for this architecture (i32 accumulators could overflow)"
-            }
-            Unsupported::ResNetEncoder => {
-                "q8 precision is not supported for the ResNet-18 encoder (paper preset) yet: use f32 or f16"
             }
         })
     }

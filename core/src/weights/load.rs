@@ -5,8 +5,8 @@ use super::metadata::{self, Precision};
 use super::q8::{FC_OUT_MAX, Q8Kind, SHIFT_RANGE, for_each_q8_tensor};
 use super::{Unsupported, WeightsError};
 use crate::model::{
-    ContextArch, ContextEncoderArch, ConvStack, EncoderArch, MAX_CONV_LAYERS, MAX_RESNET_BLOCKS,
-    ModelArch, ResNetArch, TensorName,
+    ContextArch, ContextEncoderArch, ConvLayer, ConvStack, EncoderArch, MAX_CONV_LAYERS,
+    MAX_RESNET_BLOCKS, ModelArch, ResNetArch, TensorName,
 };
 
 /// A tensor's bytes in the caller's buffer (little-endian, row-major), with its element type.
@@ -68,11 +68,13 @@ impl<'a> Tensor<'a> {
     }
 }
 
-/// A convolution's weight `[out, in, k, k]` and bias `[out]`.
+/// A convolution's weight `[out, in, k, k]` and bias `[out]`, and in a q8 file of a ResNet-18
+/// its requantization (`Tensor::EMPTY` otherwise: conv stacks keep theirs in [`Q8Tensors`]).
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct ConvTensors<'a> {
     pub(crate) w: Tensor<'a>,
     pub(crate) b: Tensor<'a>,
+    pub(crate) rq: Tensor<'a>,
 }
 
 impl ConvTensors<'_> {
@@ -80,6 +82,7 @@ impl ConvTensors<'_> {
     pub(crate) const EMPTY: ConvTensors<'static> = ConvTensors {
         w: Tensor::EMPTY,
         b: Tensor::EMPTY,
+        rq: Tensor::EMPTY,
     };
 }
 
@@ -118,6 +121,8 @@ pub(crate) struct Q8Tensors<'a> {
     pub(crate) conv_rq: [Tensor<'a>; MAX_CONV_LAYERS],
     pub(crate) fc_rq: Tensor<'a>,
     pub(crate) norm_eps: Tensor<'a>,
+    /// `encoder.pool.requant` (ResNet-18 encoder): pooled sums to `z`.
+    pub(crate) pool_rq: Tensor<'a>,
     pub(crate) x_scale: Tensor<'a>,
     pub(crate) lstm_rq: Tensor<'a>,
     pub(crate) actor_rq: Tensor<'a>,
@@ -134,6 +139,7 @@ impl Q8Tensors<'_> {
         conv_rq: [Tensor::EMPTY; MAX_CONV_LAYERS],
         fc_rq: Tensor::EMPTY,
         norm_eps: Tensor::EMPTY,
+        pool_rq: Tensor::EMPTY,
         x_scale: Tensor::EMPTY,
         lstm_rq: Tensor::EMPTY,
         actor_rq: Tensor::EMPTY,
@@ -212,9 +218,6 @@ impl<'a> Weights<'a> {
                 })
             })?,
             None => {
-                if let EncoderArch::ResNet18(_) = arch.encoder {
-                    return Err(WeightsError::Unsupported(Unsupported::ResNetEncoder));
-                }
                 if !q8_fits(&arch) {
                     return Err(WeightsError::Unsupported(Unsupported::Q8Precision));
                 }
@@ -250,6 +253,7 @@ impl<'a> Weights<'a> {
             let conv = |base: TensorName| ConvTensors {
                 w: get(base.join("w")),
                 b: get(base.join("b")),
+                rq: get(base.join("requant")),
             };
             let prefix = TensorName::new(prefix);
             t.stem = conv(prefix.join("stem"));
@@ -297,6 +301,7 @@ impl<'a> Weights<'a> {
             }
             q8.fc_rq = named("encoder.fc.requant");
             q8.norm_eps = named("encoder.norm.eps");
+            q8.pool_rq = named("encoder.pool.requant");
             q8.x_scale = named("wm.lstm.x_scale");
             q8.lstm_rq = named("wm.lstm.requant");
             q8.actor_rq = named("policy.actor.requant");
@@ -473,12 +478,46 @@ fn check_tensors(
     }
 }
 
+/// Whether a ResNet-18's integer accumulators provably fit `i32` on `side x side` input, and
+/// its pooled sums the norm's input range (`FC_OUT_MAX`).
+const fn resnet_q8_fits(r: &ResNetArch, side: usize) -> bool {
+    const fn fits(l: ConvLayer) -> bool {
+        (l.in_channels * l.kernel * l.kernel) as u64 * 255 * 127 <= i32::MAX as u64
+    }
+    if !fits(r.stem) {
+        return false;
+    }
+    let mut side = ResNetArch::pool_out_size(r.stem.out_size(side));
+    let mut stage = 0;
+    while stage < 4 {
+        let mut j = 0;
+        while j < r.blocks[stage] {
+            let b = r.block(stage, j);
+            if !fits(b.conv1) || !fits(b.conv2) {
+                return false;
+            }
+            side = b.conv1.out_size(side);
+            j += 1;
+        }
+        stage += 1;
+    }
+    (side * side) as u64 * 255 <= FC_OUT_MAX as u64 && r.feature_dim() <= 512
+}
+
 /// Whether the integer kernels' accumulators provably fit `i32` for `arch` (see
-/// [`crate::weights::q8`]): every preset with a conv encoder does.
+/// [`crate::weights::q8`]): every preset does.
 const fn q8_fits(arch: &ModelArch) -> bool {
     const I32: u64 = i32::MAX as u64;
-    let EncoderArch::Conv { convs, feature_dim } = arch.encoder else {
+    let h = arch.lstm.hidden as u64;
+    let lstm_fits = arch.lstm.input_dim as u64 * 127 * 127 <= I32 && h * 127 * 32767 <= I32;
+    if let Some(r) = arch.context_resnet()
+        && !resnet_q8_fits(&r, arch.obs_size)
+    {
         return false;
+    }
+    let (convs, feature_dim) = match arch.encoder {
+        EncoderArch::Conv { convs, feature_dim } => (convs, feature_dim),
+        EncoderArch::ResNet18(r) => return lstm_fits && resnet_q8_fits(&r, arch.obs_size),
     };
     let mut i = 0;
     while i < convs.num_layers() {
@@ -504,11 +543,7 @@ const fn q8_fits(arch: &ModelArch) -> bool {
             return false;
         }
     }
-    let h = arch.lstm.hidden as u64;
-    convs.flat_dim(arch.obs_size) as u64 * 255 * 127 <= I32
-        && arch.lstm.input_dim as u64 * 127 * 127 <= I32
-        && h * 127 * 32767 <= I32
-        && feature_dim <= 512
+    convs.flat_dim(arch.obs_size) as u64 * 255 * 127 <= I32 && lstm_fits && feature_dim <= 512
 }
 
 /// The first element of a q8 tensor outside its kind's range, with what the range is.

@@ -32,7 +32,7 @@
 //! shift is at its bounds). Outputs are then clamped to their type's range (`0..=255` for a
 //! ReLU'd `u8`, which is the ReLU).
 //!
-//! # Tensors (conv encoders; the `paper` preset's ResNet-18 has no q8 format yet)
+//! # Tensors (conv encoders)
 //!
 //! | name | dtype | shape | content |
 //! |------|-------|-------|---------|
@@ -68,6 +68,31 @@
 //! context tensor: its Gaussian draws are quantized with `s_x` (`wm.lstm.x_scale`), the one use
 //! of float in a q8 agent besides sampled actions, once per episode start.
 //!
+//! # The ResNet-18 encoder (`paper`)
+//!
+//! In place of `encoder.conv{i}`, `encoder.fc` and `encoder.norm` (the f32 encoder has no fc
+//! or norm: `z` is the pooled feature), every convolution of `nn::resnet`'s trunk, BatchNorm
+//! folded, under its f32 name with `.w`, `.b` and `.requant` as above; the `cawm` context
+//! encoder the same under `context.encoder`:
+//!
+//! | convolution | output | `requant` |
+//! |-------------|--------|-----------|
+//! | `stem` | `u8` after ReLU, scale `r` (the max-pool keeps it: a max of `u8` values) | `[o, 2]` |
+//! | `layer{l}.{j}.conv1` | `u8` after ReLU, calibrated scale | `[o, 2]` |
+//! | `layer{l}.0.down` | `i8` in `-127..=127` (no ReLU), calibrated scale `s_d` | `[o, 2]` |
+//! | `layer{l}.{j}.conv2` | the block output: `u8` after the residual add and ReLU, calibrated scale `s_y` | `[o, 3]`: `(M, M_s, shift)` |
+//!
+//! The residual add is part of `conv2`'s requantization, in one rounding:
+//! `y = clamp(round((sat32(acc + b) * M + s * M_s) / 2^shift), 0, 255)`, where `s` is the
+//! shortcut (the block input `u8`, or `down`'s `i8` output) and `M / 2^shift`,
+//! `M_s / 2^shift` encode `s_in * s_w[o] / s_y` and `s_s / s_y` with one shift
+//! ([`Requant::shared_into`]; the product sum stays below `2^63`).
+//!
+//! The pool sums the last block's `u8` outputs per channel (`S_c <= 255 N`, `N` = 9 on 84x84):
+//! for `z`, `encoder.pool.requant` (`I32 [1, 2]`) encodes `s_y / (N s_x)` and
+//! `z_c = clamp(round(S_c * M / 2^shift), 0, 127)` goes straight into the LSTM input; for
+//! `c_task`, the sums go to `context.norm` as with the pooled conv context encoder.
+//!
 //! # The integer layer norm
 //!
 //! On the fc output `q` (`n = F` values): `S = sum q`, `D_i = n * q_i - S` (exactly `n` times
@@ -92,7 +117,8 @@
 
 use super::header::DType;
 use crate::model::{
-    ContextEncoderArch, EncoderArch, ModelArch, ORACLE_TABLE_ROWS, TensorName, Variant,
+    ContextEncoderArch, EncoderArch, ModelArch, ORACLE_TABLE_ROWS, ResNetArch, ResNetConv,
+    TensorName, Variant, for_each_resnet_conv,
 };
 
 pub use crate::nn::q8::lut::SIGMOID_Q15;
@@ -155,8 +181,7 @@ pub enum Q8Kind {
     Scale,
 }
 
-/// Every tensor of a q8 file for `arch`, in file order (see the module docs). Nothing for the
-/// ResNet-18 encoder, which has no q8 format.
+/// Every tensor of a q8 file for `arch`, in file order (see the module docs).
 pub fn for_each_q8_tensor(arch: &ModelArch, mut f: impl FnMut(&Q8TensorSpec)) {
     let mut emit = |name: TensorName, dtype: DType, kind: Q8Kind, shape: &[usize]| {
         let mut dims = [0; 4];
@@ -169,58 +194,82 @@ pub fn for_each_q8_tensor(arch: &ModelArch, mut f: impl FnMut(&Q8TensorSpec)) {
             kind,
         });
     };
-    let EncoderArch::Conv { convs, feature_dim } = arch.encoder else {
-        return;
-    };
-    let layer = |emit: &mut Emit<'_>, base: TensorName, w: &[usize]| {
+    let layer = |emit: &mut Emit<'_>, base: TensorName, w: &[usize], rq_width: usize| {
         emit(base.join("w"), DType::I8, Q8Kind::Weight, w);
         emit(base.join("b"), DType::I32, Q8Kind::Bias, &[w[0]]);
         emit(
             base.join("requant"),
             DType::I32,
             Q8Kind::Requant,
-            &[w[0], 2],
+            &[w[0], rq_width],
         );
     };
-    for (i, l) in convs.layers().iter().enumerate() {
-        let (o, c, k) = (l.out_channels, l.in_channels, l.kernel);
-        layer(
-            &mut emit,
-            TensorName::new("encoder").join("conv").index(i),
-            &[o, c, k, k],
-        );
-    }
-    let flat = convs.flat_dim(arch.obs_size);
-    layer(
-        &mut emit,
-        TensorName::new("encoder.fc"),
-        &[feature_dim, flat],
-    );
+    // A ResNet-18's convolutions; the second of each block also rescales its shortcut.
+    let resnet = |emit: &mut Emit<'_>, prefix: &str, r: ResNetArch| {
+        for_each_resnet_conv(TensorName::new(prefix), r, &mut |name, l, role| {
+            let (o, c, k) = (l.out_channels, l.in_channels, l.kernel);
+            let width = if role == ResNetConv::Conv2 { 3 } else { 2 };
+            layer(emit, name, &[o, c, k, k], width);
+        });
+    };
     let n = TensorName::new;
-    emit(
-        n("encoder.norm.w"),
-        DType::I32,
-        Q8Kind::Bias,
-        &[feature_dim],
-    );
-    emit(
-        n("encoder.norm.b"),
-        DType::I32,
-        Q8Kind::Bias,
-        &[feature_dim],
-    );
-    emit(n("encoder.norm.eps"), DType::I64, Q8Kind::Eps, &[1]);
+    match arch.encoder {
+        EncoderArch::Conv { convs, feature_dim } => {
+            for (i, l) in convs.layers().iter().enumerate() {
+                let (o, c, k) = (l.out_channels, l.in_channels, l.kernel);
+                layer(
+                    &mut emit,
+                    TensorName::new("encoder").join("conv").index(i),
+                    &[o, c, k, k],
+                    2,
+                );
+            }
+            let flat = convs.flat_dim(arch.obs_size);
+            layer(
+                &mut emit,
+                TensorName::new("encoder.fc"),
+                &[feature_dim, flat],
+                2,
+            );
+            emit(
+                n("encoder.norm.w"),
+                DType::I32,
+                Q8Kind::Bias,
+                &[feature_dim],
+            );
+            emit(
+                n("encoder.norm.b"),
+                DType::I32,
+                Q8Kind::Bias,
+                &[feature_dim],
+            );
+            emit(n("encoder.norm.eps"), DType::I64, Q8Kind::Eps, &[1]);
+        }
+        EncoderArch::ResNet18(r) => {
+            resnet(&mut emit, "encoder", r);
+            emit(
+                n("encoder.pool.requant"),
+                DType::I32,
+                Q8Kind::Requant,
+                &[1, 2],
+            );
+        }
+    }
     match (arch.context(), arch.variant) {
         (Some(ctx), _) => {
-            if let ContextEncoderArch::PooledConv { convs } = ctx.encoder {
-                for (i, l) in convs.layers().iter().enumerate() {
-                    let (o, c, k) = (l.out_channels, l.in_channels, l.kernel);
-                    layer(
-                        &mut emit,
-                        TensorName::new("context.encoder").join("conv").index(i),
-                        &[o, c, k, k],
-                    );
+            match ctx.encoder {
+                ContextEncoderArch::PooledConv { convs } => {
+                    for (i, l) in convs.layers().iter().enumerate() {
+                        let (o, c, k) = (l.out_channels, l.in_channels, l.kernel);
+                        layer(
+                            &mut emit,
+                            TensorName::new("context.encoder").join("conv").index(i),
+                            &[o, c, k, k],
+                            2,
+                        );
+                    }
                 }
+                ContextEncoderArch::ResNet18(r) => resnet(&mut emit, "context.encoder", r),
             }
             let d = arch.context_dim;
             emit(n("context.norm.w"), DType::I32, Q8Kind::Bias, &[d]);
@@ -266,6 +315,7 @@ pub fn for_each_q8_tensor(arch: &ModelArch, mut f: impl FnMut(&Q8TensorSpec)) {
         &mut emit,
         TensorName::new("policy.actor"),
         &[arch.num_actions, hidden],
+        2,
     );
 }
 

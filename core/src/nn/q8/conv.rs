@@ -6,7 +6,7 @@
 //! (scale 1/255).
 
 use super::dot::dot_u8_tile;
-use super::{as_i8, i32_at, requant, requant_row};
+use super::{as_i8, i32_at, requant, requant_row, round_shift};
 
 /// Output channels per tile.
 pub(crate) const MR: usize = 4;
@@ -215,6 +215,59 @@ fn fill_patches(layer: &ConvLayer, input: &Input<'_>, os: usize, p0: usize, patc
     }
 }
 
+/// What follows a q8 convolution's accumulation (formats in [`crate::weights::q8`]).
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Epilogue<'a> {
+    /// `clamp(requant(acc + b), 0, 255)`: ReLU, `u8` out (`rq` `[o, 2]`).
+    Relu,
+    /// `clamp(requant(acc + b), -127, 127)`: `i8` out, stored as its bits (`rq` `[o, 2]`).
+    Signed,
+    /// The residual add and ReLU, in one rounding (`rq` `[o, 3]`):
+    /// `clamp(round((sat32(acc + b) * M + skip * M_s) / 2^shift), 0, 255)`, `skip` the
+    /// shortcut at the same output index.
+    AddRelu(Skip<'a>),
+}
+
+/// A residual shortcut: `[out_channels, out_side, out_side]`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Skip<'a> {
+    /// The block input (`u8`).
+    U8(&'a [u8]),
+    /// A projection's output (`i8`, stored as bits in `u8`).
+    I8(&'a [u8]),
+}
+
+impl Epilogue<'_> {
+    /// The output at index `at` of channel `o` from its accumulator `acc` (bias not added).
+    #[inline(always)]
+    fn apply(&self, acc: i32, o: usize, at: usize, b: &[u8], rq: &[u8]) -> u8 {
+        let a = acc as i64 + i32_at(b, o) as i64;
+        match *self {
+            Epilogue::Relu => {
+                let (m, sh) = requant_row(rq, o);
+                requant(a, m, sh).clamp(0, 255) as u8
+            }
+            Epilogue::Signed => {
+                let (m, sh) = requant_row(rq, o);
+                requant(a, m, sh).clamp(-127, 127) as i8 as u8
+            }
+            Epilogue::AddRelu(skip) => {
+                let (m, ms, sh) = (
+                    i32_at(rq, 3 * o),
+                    i32_at(rq, 3 * o + 1),
+                    i32_at(rq, 3 * o + 2),
+                );
+                let s = match skip {
+                    Skip::U8(v) => v[at] as i64,
+                    Skip::I8(v) => v[at] as i8 as i64,
+                };
+                let a = a.clamp(i32::MIN as i64, i32::MAX as i64);
+                round_shift(a * m as i64 + s * ms as i64, sh as u32).clamp(0, 255) as u8
+            }
+        }
+    }
+}
+
 /// `out = clamp(requant(conv(input, w) + b), 0, 255)` (`[out_channels, out_side, out_side]`);
 /// `w` I8 `[o, in, k, k]`, `b` I32 `[o]`, `rq` I32 `[o, 2]` as file bytes; `patches` holds at
 /// least `out_side * in * k * k` values (scratch, read as twice as many bytes: a band of two
@@ -228,6 +281,21 @@ pub(crate) fn conv2d_relu_q8(
     b: &[u8],
     rq: &[u8],
     _wide: &mut [i16],
+    patches: &mut [i16],
+    out: &mut [u8],
+) {
+    conv2d_q8(layer, input, w, b, rq, Epilogue::Relu, patches, out);
+}
+
+/// [`conv2d_relu_q8`] with any [`Epilogue`] (`rq` `[o, 3]` for [`Epilogue::AddRelu`]).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv2d_q8(
+    layer: &ConvLayer,
+    input: &Input<'_>,
+    w: &[u8],
+    b: &[u8],
+    rq: &[u8],
+    epilogue: Epilogue<'_>,
     patches: &mut [i16],
     out: &mut [u8],
 ) {
@@ -252,6 +320,7 @@ pub(crate) fn conv2d_relu_q8(
             patches,
             plane: os * os,
             p0,
+            epilogue,
         };
         let mut o = 0;
         while o + MR <= oc {
@@ -277,6 +346,7 @@ struct Band<'a> {
     plane: usize,
     /// The band's first position.
     p0: usize,
+    epilogue: Epilogue<'a>,
 }
 
 impl Band<'_> {
@@ -288,6 +358,9 @@ impl Band<'_> {
         let w: [&[i8]; M] = core::array::from_fn(|m| &self.w[(o0 + m) * kk..(o0 + m + 1) * kk]);
         let patch = |i: usize| &self.patches[i * kk..(i + 1) * kk];
         // The requantization of channel `o0 + m` in every lane of a tile (lanes `m * NR + n`).
+        if !matches!(self.epilogue, Epilogue::Relu) {
+            return self.run_general::<M>(o0, w, out);
+        }
         let lanes = Lanes::new(self, |k| o0 + k / NR);
         let mut i = 0;
         while i + NR <= n {
@@ -308,6 +381,39 @@ impl Band<'_> {
             for (m, r) in t.iter().enumerate() {
                 let (o, lane) = (o0 + m, m * NR);
                 out[o * self.plane + self.p0 + i] = lanes.one(lane, r[0]);
+            }
+            i += 1;
+        }
+    }
+}
+
+impl Band<'_> {
+    /// [`Band::run`] for the other epilogues: the same tiles, then [`Epilogue::apply`] per
+    /// output (the shortcut's rescaling is not worth lanes: these layers are bound by their
+    /// `in * 9` products per output).
+    #[inline(always)]
+    fn run_general<const M: usize>(&self, o0: usize, w: [&[i8]; M], out: &mut [u8]) {
+        let kk = self.kk;
+        let n = self.patches.len() / kk;
+        let patch = |i: usize| &self.patches[i * kk..(i + 1) * kk];
+        let mut put = |m: usize, i: usize, acc: i32| {
+            let at = (o0 + m) * self.plane + self.p0 + i;
+            out[at] = self.epilogue.apply(acc, o0 + m, at, self.b, self.rq);
+        };
+        let mut i = 0;
+        while i + NR <= n {
+            let t = dot_u8_tile::<M, NR>(w, core::array::from_fn(|j| patch(i + j)));
+            for (m, r) in t.iter().enumerate() {
+                for (j, &acc) in r.iter().enumerate() {
+                    put(m, i + j, acc);
+                }
+            }
+            i += NR;
+        }
+        while i < n {
+            let t = dot_u8_tile::<M, 1>(w, [patch(i)]);
+            for (m, r) in t.iter().enumerate() {
+                put(m, i, r[0]);
             }
             i += 1;
         }
@@ -442,6 +548,7 @@ mod tests {
             patches: &[],
             plane: 0,
             p0: 0,
+            epilogue: Epilogue::Relu,
         };
         let lanes = Lanes::new(&band, |k| k / NR);
         for round in 0..200 {
