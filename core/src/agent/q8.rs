@@ -16,7 +16,7 @@ use crate::nn::q8::linear::linear_q8;
 use crate::nn::q8::lstm::lstm_cell_q8;
 use crate::nn::q8::norm::layer_norm_q8;
 use crate::nn::q8::resnet::resnet18_q8;
-use crate::nn::q8::{requant, requant_row};
+use crate::nn::q8::{plane_sums, requant, requant_row};
 use crate::rng::Rng;
 use crate::weights::ConvTensors;
 use crate::weights::q8::FC_OUT_MAX;
@@ -193,9 +193,7 @@ pub(crate) fn infer_context(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, input
             let side = convs.out_size(arch.obs_size);
             let n = side * side;
             let out: &[u8] = if out_even { even } else { odd };
-            for (s, plane) in sums.iter_mut().zip(out.chunks_exact(n)) {
-                *s = plane.iter().map(|&v| v as i32).sum();
-            }
+            plane_sums(out, n, sums);
         }
         ContextEncoderArch::ResNet18(resnet) => {
             let glimpse = q8_input(input);

@@ -58,6 +58,14 @@ pub(crate) fn requant_row(bytes: &[u8], r: usize) -> (i32, u32) {
     (i32_at(bytes, 2 * r), i32_at(bytes, 2 * r + 1) as u32)
 }
 
+/// `sums[c]` = the sum of plane `c` of `[sums.len(), n]` `u8` maps: the pooled mean up to its
+/// scale and `1 / n` (the context's pooling, ResNet-18's global pool).
+pub(crate) fn plane_sums(maps: &[u8], n: usize, sums: &mut [i32]) {
+    for (s, plane) in sums.iter_mut().zip(maps.chunks_exact(n.max(1))) {
+        *s = plane.iter().map(|&v| v as i32).sum();
+    }
+}
+
 /// A weight tensor's bytes as `i8` (the same bits).
 #[inline(always)]
 pub(crate) fn as_i8(bytes: &[u8]) -> &[i8] {

@@ -8,6 +8,7 @@
 //! the `u8` values as they are (a max keeps the scale).
 
 use super::conv::{Epilogue, Input, Skip, conv2d_q8, window_to_chw};
+use super::plane_sums;
 use crate::model::ResNetArch;
 use crate::nn::pool::max_pool2d;
 use crate::nn::resnet::regions;
@@ -102,10 +103,5 @@ pub(crate) fn resnet18_q8(
         }
     }
     let n = side * side;
-    for (s, plane) in sums[..channels]
-        .iter_mut()
-        .zip(x[..channels * n].chunks_exact(n.max(1)))
-    {
-        *s = plane.iter().map(|&v| v as i32).sum();
-    }
+    plane_sums(&x[..channels * n], n, &mut sums[..channels]);
 }
