@@ -6,6 +6,7 @@
 //! (a later layer) runs exactly what it describes. Plain `Copy` data, no allocation.
 
 pub mod arch;
+pub mod efficientnet;
 
 pub use arch::{
     BasicBlockArch, ContextArch, ContextEncoderArch, ConvLayer, ConvStack, EncoderArch,
@@ -13,3 +14,4 @@ pub use arch::{
     Preset, ResNetArch, ResNetConv, START_TOKEN, TensorName, TensorSpec, Variant,
     for_each_resnet_conv,
 };
+pub use efficientnet::{EfficientNetArch, MbConvArch};
