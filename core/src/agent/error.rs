@@ -39,6 +39,16 @@ pub enum AgentError {
         /// Rows of `context.oracle.w`.
         rows: usize,
     },
+    /// A buffer of the wrong length for an [`efficientnet`](super::efficientnet) call (the
+    /// image, the feature or the logits).
+    BufferSize {
+        /// What the buffer is (`image`, `features`, `logits`).
+        what: &'static str,
+        /// Length needed.
+        needed: usize,
+        /// Length given.
+        got: usize,
+    },
 }
 
 impl fmt::Display for AgentError {
@@ -68,6 +78,9 @@ impl fmt::Display for AgentError {
                 f,
                 "task {task} is past the oracle's embedding table ({rows} rows)"
             ),
+            AgentError::BufferSize { what, needed, got } => {
+                write!(f, "{what} of {got} values, expected {needed}")
+            }
         }
     }
 }

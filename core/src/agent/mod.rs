@@ -47,6 +47,7 @@
 //! # Ok(()) }
 //! ```
 
+pub mod efficientnet;
 mod error;
 mod policy;
 mod q8;

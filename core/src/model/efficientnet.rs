@@ -410,11 +410,17 @@ mod tests {
         assert_eq!((b0.in_channels, b0.out_channels, b0.hidden()), (32, 16, 32));
         assert!(!b0.has_expand() && !b0.residual());
         let b1 = a.block(1);
-        assert_eq!((b1.in_channels, b1.out_channels, b1.hidden(), b1.stride), (16, 24, 96, 2));
+        assert_eq!(
+            (b1.in_channels, b1.out_channels, b1.hidden(), b1.stride),
+            (16, 24, 96, 2)
+        );
         let b2 = a.block(2);
         assert!(b2.residual() && b2.stride == 1 && b2.kernel == 3);
         let b15 = a.block(15);
-        assert_eq!((b15.in_channels, b15.out_channels, b15.hidden()), (192, 320, 1152));
+        assert_eq!(
+            (b15.in_channels, b15.out_channels, b15.hidden()),
+            (192, 320, 1152)
+        );
         assert!(!b15.residual());
         assert_eq!(a.out_size(224), 7);
         assert_eq!(a.out_size(84), 3);
@@ -467,7 +473,11 @@ mod tests {
         assert_eq!(names[0].as_str(), "_conv_stem.weight");
         assert_eq!(names[5].as_str(), "_blocks.0._depthwise_conv.weight");
         assert_eq!(names[246].as_str(), "_fc.bias");
-        assert!(names.iter().any(|n| n.as_str() == "_blocks.15._bn2.running_var"));
+        assert!(
+            names
+                .iter()
+                .any(|n| n.as_str() == "_blocks.15._bn2.running_var")
+        );
     }
 
     #[test]

@@ -11,9 +11,11 @@
 
 pub(crate) mod activation;
 pub(crate) mod conv;
+pub(crate) mod depthwise;
 // The portable kernel is dead code in SIMD builds outside the tests (their yardstick).
 #[allow(dead_code)]
 pub(crate) mod dot;
+pub(crate) mod efficientnet;
 pub(crate) mod elem;
 pub(crate) mod kernel;
 pub(crate) mod linear;
@@ -21,6 +23,7 @@ pub(crate) mod lstm;
 pub(crate) mod norm;
 pub(crate) mod pool;
 pub(crate) mod q8;
+pub(crate) mod resize;
 pub(crate) mod resnet;
 pub(crate) mod simd;
 

@@ -207,7 +207,7 @@ impl<'a> Weights<'a> {
         }
         let (arch, precision) = metadata::check(&header, expected)?;
         match precision.dtype() {
-            Some(dtype) => check_tensors(&header, &arch, &|f| {
+            Some(dtype) => check_tensors(&header, &|f| {
                 arch.for_each_tensor(|s| {
                     f(&FileSpec {
                         name: s.name,
@@ -221,7 +221,7 @@ impl<'a> Weights<'a> {
                 if !q8_fits(&arch) {
                     return Err(WeightsError::Unsupported(Unsupported::Q8Precision));
                 }
-                check_tensors(&header, &arch, &|f| {
+                check_tensors(&header, &|f| {
                     for_each_q8_tensor(&arch, |s| {
                         f(&FileSpec {
                             name: s.name,
@@ -375,7 +375,7 @@ fn encoder_convs(arch: &ModelArch) -> Option<ConvStack> {
 }
 
 /// The bytes of the (already validated) tensor `name`.
-fn lookup<'a>(header: &Header<'a>, name: &str) -> Option<Tensor<'a>> {
+pub(super) fn lookup<'a>(header: &Header<'a>, name: &str) -> Option<Tensor<'a>> {
     let t = header.entries().find(|t| t.name == name)?;
     let bytes = header
         .data()
@@ -388,16 +388,16 @@ fn lookup<'a>(header: &Header<'a>, name: &str) -> Option<Tensor<'a>> {
 
 /// What the loader expects of one tensor: from [`ModelArch::for_each_tensor`] with the
 /// precision's dtype, or from [`for_each_q8_tensor`].
-struct FileSpec<'s> {
-    name: TensorName,
-    shape: &'s [usize],
-    dtype: DType,
+pub(super) struct FileSpec<'s> {
+    pub(super) name: TensorName,
+    pub(super) shape: &'s [usize],
+    pub(super) dtype: DType,
     /// The value checks of a q8 tensor.
-    kind: Option<Q8Kind>,
+    pub(super) kind: Option<Q8Kind>,
 }
 
 /// Calls its argument once per expected tensor, in file order.
-type Specs<'f> = dyn Fn(&mut dyn FnMut(&FileSpec<'_>)) + 'f;
+pub(super) type Specs<'f> = dyn Fn(&mut dyn FnMut(&FileSpec<'_>)) + 'f;
 
 fn spec_of<R>(specs: &Specs<'_>, name: &str, f: impl FnOnce(&FileSpec<'_>) -> R) -> Option<R> {
     let mut f = Some(f);
@@ -415,11 +415,7 @@ fn spec_of<R>(specs: &Specs<'_>, name: &str, f: impl FnOnce(&FileSpec<'_>) -> R)
 /// Every entry is an expected tensor of the right dtype, shape and length, inside the data
 /// section, overlapping no other, finite (and, in a q8 file, in its kind's range); and none is
 /// missing.
-fn check_tensors(
-    header: &Header<'_>,
-    arch: &ModelArch,
-    specs: &Specs<'_>,
-) -> Result<(), WeightsError> {
+pub(super) fn check_tensors(header: &Header<'_>, specs: &Specs<'_>) -> Result<(), WeightsError> {
     let data = header.data();
     let mut count = 0usize;
     for (i, t) in header.entries().enumerate() {
@@ -469,7 +465,6 @@ fn check_tensors(
     match missing {
         Some(name) => Err(WeightsError::MissingTensor { name }),
         None => {
-            let _ = arch;
             let mut expected = 0;
             specs(&mut |_| expected += 1);
             debug_assert_eq!(count, expected);

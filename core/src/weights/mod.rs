@@ -29,6 +29,7 @@
 // returned once per load, never on the decision path.
 #![allow(clippy::result_large_err)]
 
+pub mod efficientnet;
 mod error;
 pub mod header;
 pub mod json;
@@ -38,6 +39,7 @@ pub mod metadata;
 pub mod q8;
 mod text;
 
+pub use efficientnet::EfficientNetWeights;
 pub use error::{Unsupported, WeightsError};
 pub use header::{DType, Shape};
 pub use json::{JsonError, JsonErrorKind};
