@@ -16,7 +16,11 @@ use crate::nn::conv::Input;
 use crate::nn::efficientnet::{classify, features, workspace_len};
 use crate::weights::EfficientNetWeights;
 
-/// f32 length of the workspace of [`efficientnet_features`] at network input side `side`.
+/// The largest network input side accepted (4 x ImageNet's; keeps every size far from overflow).
+pub const MAX_SIDE: usize = 896;
+
+/// f32 length of the workspace of [`efficientnet_features`] at network input side `side`
+/// (at most [`MAX_SIDE`]).
 pub const fn efficientnet_workspace_len(side: usize) -> usize {
     workspace_len(&EfficientNetArch::LITE0, side)
 }
@@ -46,11 +50,11 @@ pub fn efficientnet_features(
             got: image.len(),
         });
     }
-    if side == 0 {
+    if side == 0 || side > MAX_SIDE || image_side > MAX_SIDE {
         return Err(AgentError::BufferSize {
-            what: "input side",
-            needed: 1,
-            got: 0,
+            what: "input side (1..=896)",
+            needed: MAX_SIDE,
+            got: side.max(image_side),
         });
     }
     if out.len() != arch.feature_dim() {
