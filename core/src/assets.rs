@@ -114,11 +114,17 @@ pub fn read_manifest(path: &Path) -> Result<Vec<TaskSpec>, AssetError> {
         path: path.to_path_buf(),
         source,
     })?;
+    parse_manifest(path, &text)
+}
+
+/// Check a task manifest's `text`, as read from `path` (named in errors; scene paths resolve
+/// against its folder). For manifests that are not files, e.g. compiled into a binary.
+pub fn parse_manifest(path: &Path, text: &str) -> Result<Vec<TaskSpec>, AssetError> {
     let malformed = |message: String| AssetError::Manifest {
         path: path.to_path_buf(),
         message,
     };
-    let file: ManifestFile = toml::from_str(&text).map_err(|e| malformed(e.to_string()))?;
+    let file: ManifestFile = toml::from_str(text).map_err(|e| malformed(e.to_string()))?;
     if file.version != MANIFEST_VERSION {
         return Err(malformed(std::format!(
             "version {} is not supported (this build reads version {MANIFEST_VERSION})",
@@ -175,7 +181,12 @@ pub fn load_scene(path: &Path) -> Result<Vec<u8>, AssetError> {
         path: path.to_path_buf(),
         source,
     })?;
-    let img = image::load_from_memory(&bytes).map_err(|e| AssetError::Decode {
+    decode_scene(path, &bytes)
+}
+
+/// Decode one scene file's `bytes` (read from `path`, named in errors) into 1200x800 RGB bytes.
+pub fn decode_scene(path: &Path, bytes: &[u8]) -> Result<Vec<u8>, AssetError> {
+    let img = image::load_from_memory(bytes).map_err(|e| AssetError::Decode {
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
@@ -205,10 +216,30 @@ impl TaskSet {
     /// # Ok::<(), cawm_core::assets::AssetError>(())
     /// ```
     pub fn load(path: &Path) -> Result<TaskSet, AssetError> {
-        let specs = read_manifest(path)?;
+        TaskSet::load_with(path, |p| std::fs::read(p))
+    }
+
+    /// As [`TaskSet::load`], reading the manifest and every scene file through `read` (e.g.
+    /// from files compiled into a binary, so that it works from any directory).
+    pub fn load_with(
+        path: &Path,
+        mut read: impl FnMut(&Path) -> std::io::Result<Vec<u8>>,
+    ) -> Result<TaskSet, AssetError> {
+        let mut read_file = |p: &Path| {
+            read(p).map_err(|source| AssetError::Io {
+                path: p.to_path_buf(),
+                source,
+            })
+        };
+        let text = read_file(path)?;
+        let text = String::from_utf8(text).map_err(|e| AssetError::Manifest {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let specs = parse_manifest(path, &text)?;
         let pixels = specs
             .iter()
-            .map(|s| load_scene(&s.scene))
+            .map(|s| decode_scene(&s.scene, &read_file(&s.scene)?))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(TaskSet { specs, pixels })
     }
@@ -276,6 +307,27 @@ mod tests {
         assert_eq!(set.specs()[0].target, Cell::new(3, 4).unwrap());
         assert_eq!(&set.pixels(0)[..3], &[1, 2, 3]);
         assert_eq!(set.tasks().len(), 1);
+    }
+
+    #[test]
+    fn load_with_reads_through_the_callers_reader() {
+        let d = tempfile::tempdir().unwrap();
+        png(d.path(), "a.png", 1200, 800);
+        let png_bytes = fs::read(d.path().join("a.png")).unwrap();
+        let set = TaskSet::load_with(Path::new("mem/t.toml"), |p| match p.to_str() {
+            Some("mem/t.toml") => Ok(ONE.as_bytes().to_vec()),
+            Some("mem/a.png") => Ok(png_bytes.clone()),
+            _ => Err(std::io::ErrorKind::NotFound.into()),
+        })
+        .unwrap();
+        assert_eq!(set.specs()[0].scene, Path::new("mem/a.png"));
+        assert_eq!(&set.pixels(0)[..3], &[1, 2, 3]);
+        let e = TaskSet::load_with(Path::new("mem/t.toml"), |_| {
+            Err(std::io::ErrorKind::NotFound.into())
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("mem/t.toml") && e.contains("cannot read"), "{e}");
     }
 
     fn err_of(manifest: &str, make_png: Option<(u32, u32)>) -> String {
