@@ -1,8 +1,8 @@
 //! # cawm-trainer
 //!
-//! Training of CaWM agents on Multi-FoE ([`train`], [`rollout`]), and the research tools around the environment:
-//! [`scanpath`] (recorded scanpaths in, per-step JSON out) and [`render`] (a scene with its grid,
-//! target and a scanpath, as PNG). The environment rules themselves live in `cawm-core`.
+//! Training of CaWM agents on Multi-FoE ([`train`], [`rollout`]) and the paper's experiment
+//! ([`replicate`]). The environment rules live in `cawm-core`; the scanpath tools (replay, render,
+//! random scanpaths) in `cawm-scanpath`, which `cawm-train` offers as aliases.
 
 pub mod byol;
 pub mod config;
@@ -15,10 +15,8 @@ pub mod nn;
 pub mod plot;
 pub mod ppo;
 pub mod probe;
-pub mod render;
 pub mod replicate;
 pub mod rollout;
 pub mod run;
-pub mod scanpath;
 pub mod shortcut;
 pub mod train;

@@ -8,7 +8,7 @@ use std::error::Error;
 use std::io::{self, Write};
 use std::process::ExitCode;
 
-use cawm_trainer::{render, replicate, scanpath, train};
+use cawm_trainer::{replicate, train};
 use clap::{Parser, Subcommand};
 
 /// CaWM-rs: context-aware world models on the Multi-FoE gaze-search benchmark.
@@ -21,12 +21,9 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Run recorded scanpaths through the exact Multi-FoE rules: one JSON line per step.
-    Replay(scanpath::ReplayArgs),
-    /// Write one generated scanpath (CSV, as `replay` reads it) to standard output.
-    Scanpath(scanpath::ScanpathArgs),
-    /// Draw a task's scene with the grid, the target and a scanpath, as PNG.
-    Render(render::RenderArgs),
+    /// `replay`, `scanpath` and `render`: aliases of `cawm-scanpath`'s.
+    #[command(flatten)]
+    Scanpath(cawm_scanpath::cli::Command),
     /// Train an agent (BYOL-Explore world model + recurrent PPO) into a run folder.
     Train(train::TrainArgs),
     /// Run the paper's experiment: variants x seeds of `train` in parallel, then the summary
@@ -39,11 +36,9 @@ fn main() -> ExitCode {
     let (stdout, stderr) = (io::stdout(), io::stderr());
     let (mut out, mut err) = (stdout.lock(), stderr.lock());
     let result: Result<(), Box<dyn Error>> = match &cli.command {
-        Command::Replay(args) => {
-            scanpath::replay_command(args, &mut out, &mut err).map_err(Into::into)
+        Command::Scanpath(command) => {
+            cawm_scanpath::cli::run(command, &mut out, &mut err).map_err(Into::into)
         }
-        Command::Scanpath(args) => scanpath::scanpath_command(args, &mut out).map_err(Into::into),
-        Command::Render(args) => render::run(args, &mut err).map_err(Into::into),
         Command::Train(args) => train::run(args, &mut err).map_err(Into::into),
         Command::Replicate(args) => replicate::run(args, &mut err)
             .map(|_| ())

@@ -1,6 +1,6 @@
 //! A task's scene as PNG, with the 33x22 grid drawn faintly, the target cell outlined and, where
 //! given, a scanpath: numbered fixations, saccade arrows, and the step that met the target
-//! highlighted. The `render` subcommand of `cawm-train`.
+//! highlighted. [`render`] gives the picture as an RGB image; the `render` subcommand writes it as PNG.
 //!
 //! What the picture shows (1200x800, the scene's own size):
 //!
@@ -17,17 +17,18 @@
 //! Numbers and captions use an embedded 5x7 bitmap font, so no font file is needed.
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::io::BufWriter;
+use std::path::Path;
 
-use cawm_core::assets::{AssetError, load_scene, read_manifest};
-use cawm_core::env::{Cell, GRID_COLS, GRID_ROWS, MAX_STEPS, SCENE_HEIGHT, SCENE_WIDTH, Status};
+use cawm_core::assets::{TaskSpec, load_scene};
+use cawm_core::env::{
+    Action, Cell, GRID_COLS, GRID_ROWS, MAX_STEPS, SCENE_HEIGHT, SCENE_WIDTH, Status,
+};
 use image::RgbImage;
 
-use crate::scanpath::{
-    DEFAULT_MANIFEST, Format, InputError, Replay, Scanpath, fixations_to_actions, overrun_warning,
-    parse, parse_actions, parse_cell, parse_fixations, read_input, replay, task_target,
-};
+use crate::Error;
+use crate::input::Scanpath;
+use crate::replay::{Replay, play};
 
 /// The target outline, and the saccade and fixation that met the target.
 pub const TARGET_COLOUR: [u8; 3] = [255, 0, 200];
@@ -44,33 +45,6 @@ const WHITE: [u8; 3] = [255, 255, 255];
 const DISC_RADIUS: f32 = 12.0;
 /// Scale of the 5x7 font in fixation labels and captions (10x14-pixel glyphs).
 const TEXT_SCALE: i32 = 2;
-
-/// Why `render` failed.
-#[derive(Debug, thiserror::Error)]
-pub enum RenderError {
-    /// Bad scanpath input (the message names file, line and field).
-    #[error(transparent)]
-    Input(#[from] InputError),
-    /// The task manifest or the scene could not be read.
-    #[error(transparent)]
-    Asset(#[from] AssetError),
-    /// A command-line value that does not fit.
-    #[error("{option}: {message}")]
-    Option {
-        /// The option, as typed (`--actions`).
-        option: &'static str,
-        /// What is wrong with its value.
-        message: String,
-    },
-    /// The PNG could not be written.
-    #[error("{path}: cannot write: {message}")]
-    Write {
-        /// The output file.
-        path: PathBuf,
-        /// The OS's or the encoder's message.
-        message: String,
-    },
-}
 
 /// What [`draw`] puts over a scene.
 #[derive(Clone, Debug)]
@@ -476,9 +450,80 @@ const FONT: &[(char, [u8; 7])] = &[
     ('?', [0b01110, 0b10001, 0b00001, 0b00010, 0b00100, 0b00000, 0b00100]),
 ];
 
+/// Task `task` of `tasks` drawn as `render` draws it: its scene (read from the manifest's scene
+/// file), the grid, the target and, where given, the scanpath `(start, actions)` so far with its
+/// caption. For a Gymnasium `render_mode="rgb_array"`: `RgbImage::into_raw` is the 800x1200x3
+/// array, row-major.
+///
+/// ```no_run
+/// use cawm_core::env::{Action, Cell};
+/// let tasks = cawm_core::assets::read_manifest("assets/tasks.toml".as_ref())?;
+/// let right4 = Action::from_offset(4, 0)?;
+/// let img = cawm_scanpath::render(&tasks, 0, Some((Cell::new(7, 13)?, &[right4][..])))?;
+/// assert_eq!(img.dimensions(), (1200, 800));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn render(
+    tasks: &[TaskSpec],
+    task: usize,
+    scanpath: Option<(Cell, &[Action])>,
+) -> Result<RgbImage, Error> {
+    let spec = tasks.get(task).ok_or(Error::Task {
+        task,
+        tasks: tasks.len(),
+    })?;
+    let mut img = scene_image(load_scene(&spec.scene)?);
+    let path = scanpath.map(|(start, actions)| Scanpath {
+        line: 0,
+        task,
+        start,
+        actions: actions.to_vec(),
+    });
+    let replayed = path
+        .as_ref()
+        .map(|s| play(s.start, spec.target, &s.actions));
+    draw_task(&mut img, task, spec, path.as_ref().zip(replayed.as_ref()));
+    Ok(img)
+}
+
+/// A scene's pixels as an image to draw on; [`load_scene`] gives 1200x800 RGB or an error.
+fn scene_image(pixels: Vec<u8>) -> RgbImage {
+    RgbImage::from_raw(SCENE_WIDTH as u32, SCENE_HEIGHT as u32, pixels)
+        .expect("a scene is 1200x800 RGB")
+}
+
+/// Draw task `task` (`spec`) over its scene `img` in place: the grid, the target, the caption and,
+/// where given, the scanpath with its replay. A Gymnasium env that holds the scenes draws on a
+/// copy of one with this, instead of decoding the scene file on every frame.
+pub fn draw_task(
+    img: &mut RgbImage,
+    task: usize,
+    spec: &TaskSpec,
+    scanpath: Option<(&Scanpath, &Replay)>,
+) {
+    let target = spec.target;
+    let mut caption = vec![format!(
+        "task {task}: {}   target ({},{})",
+        spec.name,
+        target.col(),
+        target.row()
+    )];
+    if let Some((s, r)) = scanpath {
+        caption.push(describe(s, r));
+    }
+    draw(
+        img,
+        &Figure {
+            target,
+            replay: scanpath.map(|(_, r)| r),
+            caption,
+        },
+    );
+}
+
 /// Write `img` as PNG to `path` atomically: to a temporary name beside it, then renamed.
-pub fn write_png(img: &RgbImage, path: &Path) -> Result<(), RenderError> {
-    let fail = |message: String| RenderError::Write {
+pub fn write_png(img: &RgbImage, path: &Path) -> Result<(), Error> {
+    let fail = |message: String| Error::Write {
         path: path.to_path_buf(),
         message,
     };
@@ -503,141 +548,6 @@ pub fn write_png(img: &RgbImage, path: &Path) -> Result<(), RenderError> {
         let _ = std::fs::remove_file(&tmp);
     }
     written.map_err(fail)
-}
-
-/// `cawm-train render`: a task's scene with grid, target and (optionally) a scanpath, as PNG.
-#[derive(Clone, Debug, clap::Args)]
-pub struct RenderArgs {
-    /// Task index in the manifest (from 0); with --scanpath it defaults to the scanpath's task
-    /// and, if given, must match it.
-    #[arg(long, required_unless_present = "scanpath")]
-    pub task: Option<usize>,
-    /// Task manifest (scene files and target cells).
-    #[arg(long, default_value = DEFAULT_MANIFEST)]
-    pub manifest: PathBuf,
-    /// Scanpath file (CSV or JSON lines, as `replay` reads); `-` reads standard input.
-    #[arg(long, value_name = "FILE|-", conflicts_with_all = ["start", "actions", "fixations"])]
-    pub scanpath: Option<PathBuf>,
-    /// Which scanpath of the file to draw, counting from 0 [default: 0].
-    #[arg(long, requires = "scanpath")]
-    pub index: Option<usize>,
-    /// Format of the --scanpath file.
-    #[arg(long, value_enum, default_value_t = Format::Auto, requires = "scanpath")]
-    pub format: Format,
-    /// Start cell of a scanpath given on the command line.
-    #[arg(long, value_name = "COL,ROW", value_parser = parse_cell)]
-    pub start: Option<Cell>,
-    /// Its actions, e.g. "44 44 40" (indices 0..81).
-    #[arg(long, requires = "start", conflicts_with = "fixations")]
-    pub actions: Option<String>,
-    /// Or its fixations after the start, e.g. "11:13 15:13".
-    #[arg(long, requires = "start")]
-    pub fixations: Option<String>,
-    /// The PNG to write (atomically: a temporary file, then renamed).
-    #[arg(long)]
-    pub out: PathBuf,
-}
-
-/// Run `render`. Warnings (a scanpath going on after its episode ended) go to `warn`.
-pub fn run(args: &RenderArgs, warn: &mut dyn Write) -> Result<(), RenderError> {
-    let option =
-        |option: &'static str| move |message: String| RenderError::Option { option, message };
-    if let Some(ext) = args.out.extension()
-        && !ext.eq_ignore_ascii_case("png")
-    {
-        return Err(option("--out")(format!(
-            "'{}': only PNG is written; name the file *.png",
-            args.out.display()
-        )));
-    }
-    let tasks = read_manifest(&args.manifest)?;
-
-    // The scanpath and where it came from (for messages and the caption).
-    let (task, target, path, file) = if let Some(input) = &args.scanpath {
-        let (file, text) = read_input(input)?;
-        let all = parse(&text, args.format, &file)?;
-        let index = args.index.unwrap_or(0);
-        let s = all.get(index).cloned().ok_or_else(|| {
-            option("--index")(format!(
-                "{index}: {file} holds {} scanpath{} (0..{})",
-                all.len(),
-                if all.len() == 1 { "" } else { "s" },
-                all.len()
-            ))
-        })?;
-        let at_task = |m: String| InputError::new(&file, s.line, Some("task"), m);
-        if let Some(t) = args.task
-            && t != s.task
-        {
-            return Err(at_task(format!(
-                "the scanpath is of task {}, not --task {t}",
-                s.task
-            ))
-            .into());
-        }
-        let target = task_target(&tasks, s.task, &args.manifest).map_err(at_task)?;
-        (s.task, target, Some(s), file)
-    } else {
-        let task = args
-            .task
-            .ok_or_else(|| option("--task")("required without --scanpath".into()))?;
-        let target = task_target(&tasks, task, &args.manifest).map_err(option("--task"))?;
-        let path = match args.start {
-            None => None,
-            Some(start) => {
-                let actions = match (&args.actions, &args.fixations) {
-                    (Some(a), _) => parse_actions(a).map_err(option("--actions"))?,
-                    (None, Some(f)) => parse_fixations(f)
-                        .and_then(|cells| fixations_to_actions(start, &cells))
-                        .map_err(option("--fixations"))?,
-                    (None, None) => Vec::new(),
-                };
-                Some(Scanpath {
-                    line: 0,
-                    task,
-                    start,
-                    actions,
-                })
-            }
-        };
-        let file = if args.fixations.is_some() {
-            "--fixations"
-        } else {
-            "--actions"
-        };
-        (task, target, path, file.to_owned())
-    };
-
-    let replayed = path.as_ref().map(|s| replay(s.start, target, &s.actions));
-    if let (Some(s), Some(r)) = (&path, &replayed)
-        && let Some(w) = overrun_warning(&file, s, r)
-    {
-        // A failing stderr is no reason to fail the picture.
-        let _ = writeln!(warn, "warning: {w}");
-    }
-
-    let spec = &tasks[task];
-    let mut caption = vec![format!(
-        "task {task}: {}   target ({},{})",
-        spec.name,
-        target.col(),
-        target.row()
-    )];
-    if let (Some(s), Some(r)) = (&path, &replayed) {
-        caption.push(describe(s, r));
-    }
-    let pixels = load_scene(&spec.scene)?;
-    let mut img = RgbImage::from_raw(SCENE_WIDTH as u32, SCENE_HEIGHT as u32, pixels)
-        .expect("load_scene returns 1200x800 RGB");
-    draw(
-        &mut img,
-        &Figure {
-            target,
-            replay: replayed.as_ref(),
-            caption,
-        },
-    );
-    write_png(&img, &args.out)
 }
 
 /// The caption line of a replayed scanpath: where it stands and how it ended.
@@ -727,7 +637,7 @@ mod tests {
     fn scanpath_marks_start_fixations_and_the_hit() {
         let mut img = grey();
         let right4 = Action::from_offset(4, 0).unwrap();
-        let r = replay(c(7, 13), c(15, 13), &[right4, right4]);
+        let r = play(c(7, 13), c(15, 13), &[right4, right4]);
         draw(
             &mut img,
             &Figure {
@@ -790,14 +700,14 @@ mod tests {
             actions: vec![],
         };
         let right4 = Action::from_offset(4, 0).unwrap();
-        let r = replay(c(7, 13), c(15, 13), &[right4; 3]);
+        let r = play(c(7, 13), c(15, 13), &[right4; 3]);
         assert_eq!(
             describe(&s(4), &r),
             "line 4: target met at step 2 (1 more ignored)"
         );
-        let r = replay(c(0, 0), c(20, 20), &[Action::STAY; 25]);
+        let r = play(c(0, 0), c(20, 20), &[Action::STAY; 25]);
         assert_eq!(describe(&s(0), &r), "scanpath: target not met in 25 steps");
-        let r = replay(c(0, 0), c(20, 20), &[Action::STAY]);
+        let r = play(c(0, 0), c(20, 20), &[Action::STAY]);
         assert_eq!(describe(&s(2), &r), "line 2: 1 step, target not met");
     }
 

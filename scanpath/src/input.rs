@@ -1,5 +1,5 @@
-//! Recorded scanpaths through the exact Multi-FoE rules: parsing (CSV and JSON lines), stepping
-//! with the core's [`Episode`], and the `replay` and `scanpath` subcommands of `cawm-train`.
+//! Recorded scanpaths in: parsing CSV and JSON lines into [`Scanpath`]s, and writing them back
+//! as CSV.
 //!
 //! # Input
 //!
@@ -29,39 +29,15 @@
 //! manifest's `[[task]]` entries from 0. Every problem is an [`InputError`] naming the file, the
 //! line (1-based, as an editor counts) and the field, e.g.
 //! `scanpaths.csv:4: field 'actions': action 93 out of range (0..81)`.
-//!
-//! # Replay output
-//!
-//! One JSON object per line and step, with exactly these fields in this order:
-//!
-//! ```text
-//! {"line":2,"task":0,"step":0,"col":7,"row":13,"reward":0.0,"terminated":false,"truncated":false}
-//! {"line":2,"task":0,"step":1,"col":11,"row":13,"reward":0.0,"terminated":false,"truncated":false}
-//! {"line":2,"task":0,"step":2,"col":15,"row":13,"reward":1.0,"terminated":true,"truncated":false}
-//! ```
-//!
-//! `line` is the input line where the scanpath stands. Step 0 is the start cell (reward 0, both
-//! flags false); step `k` is the gaze cell after the `k`-th saccade, with that saccade's reward
-//! and the episode's flags, exactly as [`Episode::step`] gives them. A scanpath that goes on after
-//! its episode ended (target met, or 25 steps taken) is cut there, with a warning on stderr.
-
 use std::fmt;
-use std::io::{self, BufWriter, Read, Write};
-use std::path::{Path, PathBuf};
+use std::io::{self, Read, Write};
+use std::path::Path;
 
-use cawm_core::assets::{AssetError, TaskSpec, read_manifest};
-use cawm_core::env::{
-    Action, Cell, Episode, GRID_COLS, GRID_ROWS, MAX_STEPS, NUM_ACTIONS, NUM_CELLS, Status,
-};
-use cawm_core::rng::Rng;
-use serde::Serialize;
+use cawm_core::env::{Action, Cell, GRID_COLS, GRID_ROWS, NUM_ACTIONS};
 use serde_json::Value;
 
 /// The CSV header that the `scanpath` subcommand writes and that `replay` documents.
 pub const CSV_HEADER: &str = "task,start_col,start_row,actions";
-
-/// The task manifest read when `--manifest` is not given, relative to the current directory.
-pub const DEFAULT_MANIFEST: &str = "assets/tasks.toml";
 
 /// One recorded scanpath: a task, a start cell and the saccades made from it.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -128,28 +104,6 @@ impl fmt::Display for InputError {
 
 impl std::error::Error for InputError {}
 
-/// Why a `replay` or `scanpath` command failed.
-#[derive(Debug, thiserror::Error)]
-pub enum Error {
-    /// Bad scanpath input (the message names file, line and field).
-    #[error(transparent)]
-    Input(#[from] InputError),
-    /// The task manifest could not be read.
-    #[error(transparent)]
-    Manifest(#[from] AssetError),
-    /// A command-line value that does not fit (e.g. `--task` past the manifest's end).
-    #[error("{option}: {message}")]
-    Option {
-        /// The option, as typed (`--task`).
-        option: &'static str,
-        /// What is wrong with its value.
-        message: String,
-    },
-    /// Standard output could not be written.
-    #[error("cannot write the output: {0}")]
-    Output(#[source] io::Error),
-}
-
 // ---------------------------------------------------------------------------------------------
 // Values: the checks shared by both formats and the command line. Each returns the message only;
 // callers add the file, line and field.
@@ -207,7 +161,7 @@ fn items(text: &str) -> impl Iterator<Item = &str> {
 /// Parse a list of action indices, e.g. `"44 44 40"` (whitespace- or comma-separated).
 ///
 /// ```
-/// use cawm_trainer::scanpath::parse_actions;
+/// use cawm_scanpath::input::parse_actions;
 /// let a = parse_actions("44 40").unwrap();
 /// assert_eq!(a[0].offset(), (4, 0));
 /// assert_eq!(parse_actions("1 93").unwrap_err(), "action 93 out of range (0..81)");
@@ -240,7 +194,7 @@ pub fn parse_fixations(text: &str) -> Result<Vec<Cell>, String> {
 /// Parse a cell written `col,row` (or `col:row`), as `--start` takes it.
 ///
 /// ```
-/// use cawm_trainer::scanpath::parse_cell;
+/// use cawm_scanpath::input::parse_cell;
 /// assert_eq!(parse_cell("7,13").unwrap(), cawm_core::env::Cell::new(7, 13).unwrap());
 /// assert!(parse_cell("33,0").is_err());
 /// ```
@@ -259,7 +213,7 @@ pub fn parse_cell(text: &str) -> Result<Cell, String> {
 ///
 /// ```
 /// use cawm_core::env::Cell;
-/// use cawm_trainer::scanpath::fixations_to_actions;
+/// use cawm_scanpath::input::fixations_to_actions;
 /// let c = |col, row| Cell::new(col, row).unwrap();
 /// let a = fixations_to_actions(c(7, 13), &[c(11, 13), c(11, 13), c(10, 9)]).unwrap();
 /// assert_eq!(a.iter().map(|a| a.index()).collect::<Vec<_>>(), [44, 40, 3]);
@@ -312,6 +266,12 @@ pub fn read_input(path: &Path) -> Result<(String, String), InputError> {
             Err(InputError::new(&name, line, None, "not valid UTF-8 text"))
         }
     }
+}
+
+/// Read and parse a scanpath file (`-` for standard input): [`read_input`], then [`parse`].
+pub fn read_scanpaths(path: &Path, format: Format) -> Result<Vec<Scanpath>, InputError> {
+    let (file, text) = read_input(path)?;
+    parse(&text, format, &file)
 }
 
 /// Parse scanpaths written in `format`; `file` names the input in error messages. An input
@@ -622,146 +582,6 @@ pub fn parse_jsonl(text: &str, file: &str) -> Result<Vec<Scanpath>, InputError> 
     Ok(scanpaths)
 }
 
-/// The target of task `task`, or `task 20 out of range (0..20 in assets/tasks.toml)`.
-pub fn task_target(tasks: &[TaskSpec], task: usize, manifest: &Path) -> Result<Cell, String> {
-    tasks.get(task).map(|t| t.target).ok_or_else(|| {
-        format!(
-            "task {task} out of range (0..{} in {})",
-            tasks.len(),
-            manifest.display()
-        )
-    })
-}
-
-// ---------------------------------------------------------------------------------------------
-// Stepping.
-
-/// One step of a replayed scanpath, as the core's [`Episode`] gave it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct StepRecord {
-    /// 0 for the start cell, `k` after the `k`-th saccade.
-    pub step: u8,
-    /// The gaze cell.
-    pub cell: Cell,
-    /// The step's reward (0 at step 0).
-    pub reward: f32,
-    /// The saccade met the target: the episode ended.
-    pub terminated: bool,
-    /// The step budget ran out without the target: the episode ended.
-    pub truncated: bool,
-}
-
-/// A scanpath run through the rules.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Replay {
-    /// Step 0 (the start) and one record per saccade played.
-    pub steps: Vec<StepRecord>,
-    /// How the episode stands after the last saccade played.
-    pub status: Status,
-    /// Saccades given after the episode ended, not played.
-    pub unplayed: usize,
-}
-
-impl Replay {
-    /// The step whose saccade met the target, if one did.
-    pub fn hit_step(&self) -> Option<u8> {
-        self.steps.iter().find(|s| s.terminated).map(|s| s.step)
-    }
-}
-
-/// Run `actions` from `start` with the core's [`Episode`] for the given target, stopping where
-/// the episode ends.
-///
-/// ```
-/// use cawm_core::env::{Action, Cell, Status};
-/// use cawm_trainer::scanpath::replay;
-/// let c = |col, row| Cell::new(col, row).unwrap();
-/// let right4 = Action::from_offset(4, 0).unwrap();
-/// let r = replay(c(7, 13), c(15, 13), &[right4, right4, right4]);
-/// assert_eq!(r.steps.len(), 3); // step 0, then (11,13), then (15,13): hit
-/// assert_eq!((r.status, r.unplayed, r.hit_step()), (Status::Terminated, 1, Some(2)));
-/// ```
-pub fn replay(start: Cell, target: Cell, actions: &[Action]) -> Replay {
-    let mut episode = Episode::new(target, start);
-    let mut steps = Vec::with_capacity(actions.len().min(MAX_STEPS as usize) + 1);
-    steps.push(StepRecord {
-        step: 0,
-        cell: start,
-        reward: 0.0,
-        terminated: false,
-        truncated: false,
-    });
-    for &action in actions {
-        // The only error is stepping past the end: that is where the replay stops.
-        let Ok(s) = episode.step(action) else { break };
-        steps.push(StepRecord {
-            step: episode.steps(),
-            cell: s.cell,
-            reward: s.reward,
-            terminated: s.terminated,
-            truncated: s.truncated,
-        });
-    }
-    Replay {
-        unplayed: actions.len() + 1 - steps.len(),
-        steps,
-        status: episode.status(),
-    }
-}
-
-/// The warning for a scanpath that goes on after its episode ended, if it does.
-pub fn overrun_warning(file: &str, scanpath: &Scanpath, replay: &Replay) -> Option<String> {
-    if replay.unplayed == 0 {
-        return None;
-    }
-    let last = replay.steps.len() - 1;
-    let why = match replay.status {
-        Status::Terminated => "the target was met",
-        _ => "the 25-step budget ran out",
-    };
-    let n = replay.unplayed;
-    let at = match scanpath.line {
-        0 => file.to_owned(),
-        line => format!("{file}:{line}"),
-    };
-    Some(format!(
-        "{at}: the episode ended at step {last} ({why}); {n} more saccade{} ignored",
-        if n == 1 { "" } else { "s" },
-    ))
-}
-
-/// One line of `replay`'s output; the field order is the documented one.
-#[derive(Serialize)]
-struct StepLine {
-    line: usize,
-    task: usize,
-    step: u8,
-    col: u8,
-    row: u8,
-    reward: f32,
-    terminated: bool,
-    truncated: bool,
-}
-
-/// Write a replay as JSON lines, one per step (see the [module docs](self)).
-pub fn write_replay(out: &mut dyn Write, scanpath: &Scanpath, replay: &Replay) -> io::Result<()> {
-    for s in &replay.steps {
-        let line = StepLine {
-            line: scanpath.line,
-            task: scanpath.task,
-            step: s.step,
-            col: s.cell.col(),
-            row: s.cell.row(),
-            reward: s.reward,
-            terminated: s.terminated,
-            truncated: s.truncated,
-        };
-        serde_json::to_writer(&mut *out, &line).map_err(io::Error::from)?;
-        out.write_all(b"\n")?;
-    }
-    Ok(())
-}
-
 /// Write scanpaths as CSV, header first, actions as indices.
 pub fn write_csv(out: &mut dyn Write, scanpaths: &[Scanpath]) -> io::Result<()> {
     writeln!(out, "{CSV_HEADER}")?;
@@ -777,135 +597,6 @@ pub fn write_csv(out: &mut dyn Write, scanpaths: &[Scanpath]) -> io::Result<()> 
         )?;
     }
     Ok(())
-}
-
-/// A uniformly random scanpath of task `task`, played until its episode ends.
-///
-/// Determined by `seed` alone: `Rng::seed(seed)` first draws the start cell as the row-major
-/// index `below(726)` (only when `start` is `None`), then one action `below(81)` per step.
-pub fn random_scanpath(task: usize, target: Cell, start: Option<Cell>, seed: u64) -> Scanpath {
-    let mut rng = Rng::seed(seed);
-    let start = start.unwrap_or_else(|| {
-        let i = rng.below(NUM_CELLS as u32) as i32;
-        Cell::clipped(i % GRID_COLS as i32, i / GRID_COLS as i32)
-    });
-    let mut episode = Episode::new(target, start);
-    let mut actions = Vec::new();
-    while !episode.is_done() {
-        let action = Action::new(rng.below(NUM_ACTIONS as u32)).expect("below(81) is an action");
-        actions.push(action);
-        episode.step(action).expect("the episode is running");
-    }
-    Scanpath {
-        line: 0,
-        task,
-        start,
-        actions,
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
-// Subcommands.
-
-/// `cawm-train replay`: run recorded scanpaths through the exact rules.
-#[derive(Clone, Debug, clap::Args)]
-#[command(
-    after_help = "Input: CSV with header task,start_col,start_row,actions (actions: \
-space-separated indices 0..81; or a 'fixations' column of space-separated col:row cells after \
-the start), or JSON lines {\"task\":3,\"start\":[col,row],\"actions\":[..]} (or \"fixations\":\
-[[c,r],..]).\nOutput: one JSON object per step: line, task, step, col, row, reward, terminated, \
-truncated; step 0 is the start cell (reward 0, both flags false)."
-)]
-pub struct ReplayArgs {
-    /// Scanpath file (CSV or JSON lines); `-` reads standard input.
-    #[arg(value_name = "FILE|-")]
-    pub input: PathBuf,
-    /// Task manifest (scene files and target cells).
-    #[arg(long, default_value = DEFAULT_MANIFEST)]
-    pub manifest: PathBuf,
-    /// Input format; `auto` reads JSON lines when the input starts with `{`, CSV otherwise.
-    #[arg(long, value_enum, default_value_t = Format::Auto)]
-    pub format: Format,
-}
-
-/// Map a failed write: a closed pipe (`| head`) ends the output quietly.
-fn output(result: io::Result<()>) -> Result<(), Error> {
-    match result {
-        Err(e) if e.kind() == io::ErrorKind::BrokenPipe => Ok(()),
-        r => r.map_err(Error::Output),
-    }
-}
-
-/// Run `replay`: every scanpath is parsed and checked before any output, so that a bad input
-/// prints nothing on `out`. Warnings go to `warn`.
-pub fn replay_command(
-    args: &ReplayArgs,
-    out: &mut dyn Write,
-    warn: &mut dyn Write,
-) -> Result<(), Error> {
-    let tasks = read_manifest(&args.manifest)?;
-    let (file, text) = read_input(&args.input)?;
-    let scanpaths = parse(&text, args.format, &file)?;
-    let targets = scanpaths
-        .iter()
-        .map(|s| {
-            task_target(&tasks, s.task, &args.manifest)
-                .map_err(|m| InputError::new(&file, s.line, Some("task"), m))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut out = BufWriter::new(out);
-    output((|| {
-        for (s, &target) in scanpaths.iter().zip(&targets) {
-            let r = replay(s.start, target, &s.actions);
-            write_replay(&mut out, s, &r)?;
-            if let Some(w) = overrun_warning(&file, s, &r) {
-                out.flush()?;
-                writeln!(warn, "warning: {w}")?;
-            }
-        }
-        out.flush()
-    })())
-}
-
-/// The policy that `cawm-train scanpath` follows.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
-pub enum Policy {
-    /// Uniformly random actions.
-    #[default]
-    Random,
-}
-
-/// `cawm-train scanpath`: write one generated scanpath, as CSV, to standard output.
-#[derive(Clone, Debug, clap::Args)]
-pub struct ScanpathArgs {
-    /// Task index in the manifest (from 0).
-    #[arg(long)]
-    pub task: usize,
-    /// Seed of the core's PRNG (start cell, if not given, then the actions).
-    #[arg(long)]
-    pub seed: u64,
-    /// How actions are chosen.
-    #[arg(long, value_enum, default_value_t = Policy::Random)]
-    pub policy: Policy,
-    /// Start cell `col,row`; drawn uniformly from the seed when not given.
-    #[arg(long, value_name = "COL,ROW", value_parser = parse_cell)]
-    pub start: Option<Cell>,
-    /// Task manifest (scene files and target cells).
-    #[arg(long, default_value = DEFAULT_MANIFEST)]
-    pub manifest: PathBuf,
-}
-
-/// Run `scanpath`: one random scanpath until its episode ends, as CSV with the header.
-pub fn scanpath_command(args: &ScanpathArgs, out: &mut dyn Write) -> Result<(), Error> {
-    let tasks = read_manifest(&args.manifest)?;
-    let target =
-        task_target(&tasks, args.task, &args.manifest).map_err(|message| Error::Option {
-            option: "--task",
-            message,
-        })?;
-    let Policy::Random = args.policy;
-    let s = random_scanpath(args.task, target, args.start, args.seed);
-    output(write_csv(out, &[s]).and_then(|()| out.flush()))
 }
 
 #[cfg(test)]
@@ -1235,95 +926,6 @@ mod tests {
             "x: cannot read"
         );
         assert_eq!(e.field, field("actions"));
-    }
-
-    #[test]
-    fn replay_records_step_zero_then_each_step_and_stops_at_the_end() {
-        let right4 = Action::from_offset(4, 0).unwrap();
-        let r = replay(c(13, 13), c(15, 13), &[right4, right4]);
-        // (13,13) -> (17,13) passes through (15,13): hit on step 1, one saccade left over.
-        assert_eq!(r.steps.len(), 2);
-        assert_eq!(
-            r.steps[0],
-            StepRecord {
-                step: 0,
-                cell: c(13, 13),
-                reward: 0.0,
-                terminated: false,
-                truncated: false
-            }
-        );
-        assert_eq!(
-            r.steps[1],
-            StepRecord {
-                step: 1,
-                cell: c(17, 13),
-                reward: 1.0,
-                terminated: true,
-                truncated: false
-            }
-        );
-        assert_eq!((r.unplayed, r.hit_step()), (1, Some(1)));
-        let s = Scanpath {
-            line: 7,
-            task: 0,
-            start: c(13, 13),
-            actions: vec![right4; 2],
-        };
-        let w = overrun_warning("f", &s, &r).unwrap();
-        assert!(
-            w.starts_with("f:7: the episode ended at step 1 (the target was met)"),
-            "{w}"
-        );
-
-        let r = replay(c(0, 0), c(20, 20), &[Action::STAY; 30]);
-        assert_eq!(
-            (r.steps.len(), r.unplayed, r.status),
-            (26, 5, Status::Truncated)
-        );
-        assert!(r.steps[25].truncated && !r.steps[24].truncated);
-        assert!(overrun_warning("f", &s, &r).unwrap().contains("budget"));
-        let r = replay(c(0, 0), c(20, 20), &[]);
-        assert_eq!(
-            (r.steps.len(), r.status, r.unplayed),
-            (1, Status::Running, 0)
-        );
-    }
-
-    #[test]
-    fn replay_writes_the_documented_json_lines() {
-        let s = &parse(CSV, Format::Csv, "t.csv").unwrap()[0];
-        let r = replay(s.start, c(15, 13), &s.actions);
-        let mut out = Vec::new();
-        write_replay(&mut out, s, &r).unwrap();
-        assert_eq!(
-            String::from_utf8(out).unwrap(),
-            "{\"line\":2,\"task\":0,\"step\":0,\"col\":7,\"row\":13,\"reward\":0.0,\"terminated\":false,\"truncated\":false}\n\
-             {\"line\":2,\"task\":0,\"step\":1,\"col\":11,\"row\":13,\"reward\":0.0,\"terminated\":false,\"truncated\":false}\n\
-             {\"line\":2,\"task\":0,\"step\":2,\"col\":15,\"row\":13,\"reward\":1.0,\"terminated\":true,\"truncated\":false}\n"
-        );
-    }
-
-    #[test]
-    fn random_scanpath_is_seeded_plays_to_the_end_and_round_trips_through_csv() {
-        let target = c(15, 13);
-        let a = random_scanpath(0, target, None, 5);
-        assert_eq!(a, random_scanpath(0, target, None, 5));
-        assert_ne!(a, random_scanpath(0, target, None, 6));
-        let r = replay(a.start, target, &a.actions);
-        assert_eq!(r.unplayed, 0);
-        assert_ne!(r.status, Status::Running);
-        let b = random_scanpath(0, target, Some(c(15, 13)), 5);
-        assert_eq!(
-            (b.start, b.actions.len()),
-            (c(15, 13), 1),
-            "from the target: one step"
-        );
-
-        let mut csv = Vec::new();
-        write_csv(&mut csv, std::slice::from_ref(&a)).unwrap();
-        let back = parse(std::str::from_utf8(&csv).unwrap(), Format::Auto, "x").unwrap();
-        assert_eq!(back, [Scanpath { line: 2, ..a }]);
     }
 
     #[test]
