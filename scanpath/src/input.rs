@@ -18,23 +18,29 @@
 //!   `fixations` column: the cells fixated after the start, as `col:row` separated by spaces
 //!   (`0,7,13,11:13 15:13`). Consecutive fixations, the start included, differ by at most 4 on
 //!   each axis, as one saccade can. Columns may come in any order and any letter case; other
-//!   columns (a subject id, ...) are ignored. Fields may be quoted and are trimmed; lines with
-//!   nothing but empty fields are skipped. An empty `actions` field is a scanpath with no
-//!   saccade (only its step 0 is replayed).
+//!   columns (a subject id, ...) are ignored. Fields may be quoted (RFC 4180, read strictly by
+//!   [`crate::csv`]: a quote that never closes is an error, not a field that swallows the rows
+//!   after it) and are trimmed; lines with nothing but empty fields are skipped. An empty
+//!   `actions` field is a scanpath with no saccade (only its step 0 is replayed).
 //! - **JSON lines**: one object per line, `{"task":0,"start":[7,13],"actions":[44,44]}`, or with
 //!   `"fixations":[[11,13],[15,13]]` instead of `"actions"`. Other keys are ignored; blank lines
-//!   are skipped.
+//!   are skipped; a key given twice in one object is an error ([`crate::json`]).
 //!
-//! Lists may also be separated by commas (`"44,44"`, `"11:13,15:13"`). `task` indexes the
-//! manifest's `[[task]]` entries from 0. Every problem is an [`InputError`] naming the file, the
-//! line (1-based, as an editor counts) and the field, e.g.
-//! `scanpaths.csv:4: field 'actions': action 93 out of range (0..81)`.
+//! Both formats: an optional byte-order mark; lines ended by LF, CRLF or a lone CR
+//! ([`crate::lines`]). Lists may also be separated by commas (`"44,44"`, `"11:13,15:13"`).
+//! `task` indexes the manifest's `[[task]]` entries from 0. Every problem is an [`InputError`]
+//! naming the file, the line (1-based, as an editor counts) and the field, e.g.
+//! `scanpaths.csv:4: field 'actions': action 93 out of range (0..81)`; it quotes at most a short
+//! [`excerpt`] of the input. Reading is one pass over the text: linear in its size.
+
 use std::fmt;
 use std::io::{self, Read, Write};
 use std::path::Path;
 
 use cawm_core::env::{Action, Cell, GRID_COLS, GRID_ROWS, NUM_ACTIONS};
 use serde_json::Value;
+
+use crate::{csv, json, lines};
 
 /// The CSV header that the `scanpath` subcommand writes and that `replay` documents.
 pub const CSV_HEADER: &str = "task,start_col,start_row,actions";
@@ -108,13 +114,42 @@ impl std::error::Error for InputError {}
 // Values: the checks shared by both formats and the command line. Each returns the message only;
 // callers add the file, line and field.
 
+/// The longest excerpt of an input's text that a message quotes, in characters.
+const EXCERPT_CHARS: usize = 40;
+
+/// `text` as a message quotes it: at most [`EXCERPT_CHARS`] characters (then `...` and the
+/// length), control characters escaped, so that a message stays one short line whatever the
+/// field holds.
+///
+/// ```
+/// use cawm_scanpath::input::excerpt;
+/// assert_eq!(excerpt("7x"), "7x");
+/// assert_eq!(excerpt("a\nb"), "a\\nb");
+/// assert_eq!(excerpt(&"9".repeat(10_000_000)), format!("{}... (10000000 bytes)", "9".repeat(37)));
+/// ```
+pub fn excerpt(text: &str) -> String {
+    let escape = |c: char| -> String {
+        if c.is_control() {
+            c.escape_default().collect()
+        } else {
+            c.to_string()
+        }
+    };
+    if text.chars().nth(EXCERPT_CHARS).is_none() {
+        text.chars().map(escape).collect()
+    } else {
+        let head: String = text.chars().take(EXCERPT_CHARS - 3).map(escape).collect();
+        format!("{head}... ({} bytes)", text.len())
+    }
+}
+
 /// An integer field: `'x' is not an integer` otherwise.
 fn parse_int(text: &str) -> Result<i64, String> {
     match text.trim() {
         "" => Err("empty, expected an integer".into()),
         t => t
             .parse::<i64>()
-            .map_err(|_| format!("'{t}' is not an integer")),
+            .map_err(|_| format!("'{}' is not an integer", excerpt(t))),
     }
 }
 
@@ -169,9 +204,12 @@ fn items(text: &str) -> impl Iterator<Item = &str> {
 pub fn parse_actions(text: &str) -> Result<Vec<Action>, String> {
     items(text)
         .map(|t| {
-            let v = t
-                .parse::<i64>()
-                .map_err(|_| format!("'{t}' is not an action index (an integer in 0..81)"))?;
+            let v = t.parse::<i64>().map_err(|_| {
+                format!(
+                    "'{}' is not an action index (an integer in 0..81)",
+                    excerpt(t)
+                )
+            })?;
             action_at(v)
         })
         .collect()
@@ -182,7 +220,13 @@ pub fn parse_fixations(text: &str) -> Result<Vec<Cell>, String> {
     items(text)
         .enumerate()
         .map(|(i, t)| {
-            let bad = || format!("fixation {} '{t}' is not of the form col:row", i + 1);
+            let bad = || {
+                format!(
+                    "fixation {} '{}' is not of the form col:row",
+                    i + 1,
+                    excerpt(t)
+                )
+            };
             let (c, r) = t.split_once(':').ok_or_else(bad)?;
             let (c, r) = (c.parse::<i64>(), r.parse::<i64>());
             let (c, r) = c.ok().zip(r.ok()).ok_or_else(bad)?;
@@ -199,7 +243,12 @@ pub fn parse_fixations(text: &str) -> Result<Vec<Cell>, String> {
 /// assert!(parse_cell("33,0").is_err());
 /// ```
 pub fn parse_cell(text: &str) -> Result<Cell, String> {
-    let bad = || format!("'{text}' is not a cell; expected col,row (e.g. 7,13)");
+    let bad = || {
+        format!(
+            "'{}' is not a cell; expected col,row (e.g. 7,13)",
+            excerpt(text)
+        )
+    };
     let (c, r) = text.split_once([',', ':']).ok_or_else(bad)?;
     let c = c.trim().parse::<i64>().map_err(|_| bad())?;
     let r = r.trim().parse::<i64>().map_err(|_| bad())?;
@@ -262,7 +311,7 @@ pub fn read_input(path: &Path) -> Result<(String, String), InputError> {
         Ok(text) => Ok((name, text)),
         Err(e) => {
             let good = &e.as_bytes()[..e.utf8_error().valid_up_to()];
-            let line = 1 + good.iter().filter(|&&b| b == b'\n').count();
+            let line = 1 + lines::count_line_ends(good);
             Err(InputError::new(&name, line, None, "not valid UTF-8 text"))
         }
     }
@@ -322,7 +371,7 @@ impl Moves {
     }
 }
 
-fn csv_columns(header: &csv::StringRecord, file: &str, line: usize) -> Result<Columns, InputError> {
+fn csv_columns(header: &[&str], file: &str, line: usize) -> Result<Columns, InputError> {
     let err = |m: String| InputError::new(file, line, None, m);
     let find = |name: &str| -> Result<Option<usize>, InputError> {
         let mut hits = header
@@ -376,51 +425,30 @@ fn located<'a>(
     move |m| InputError::new(file, line, Some(field), m)
 }
 
-/// The editor's line (1-based) of a CSV position. The `csv` crate's own line count skips blank
-/// lines and counts CRLF oddly, and its byte offset points just past the previous record (before
-/// the blank lines and line ends that follow it): skip those, then count.
-fn csv_line(text: &str, pos: Option<&csv::Position>) -> usize {
-    let Some(pos) = pos else { return 0 };
-    let bytes = text.as_bytes();
-    let mut start = (pos.byte() as usize).min(bytes.len());
-    while start < bytes.len() && matches!(bytes[start], b'\r' | b'\n') {
-        start += 1;
-    }
-    1 + bytes[..start].iter().filter(|&&b| b == b'\n').count()
-}
-
-fn csv_error(text: &str, file: &str, e: &csv::Error) -> InputError {
-    let line = csv_line(text, e.position());
-    InputError::new(file, line, None, format!("malformed CSV: {e}"))
-}
-
-/// Parse CSV scanpaths (see the [module docs](self) for the format).
+/// Parse CSV scanpaths (see the [module docs](self) for the format). The CSV itself is read
+/// strictly ([`crate::csv`]): an unterminated quote is an error at the line where it opened.
 pub fn parse_csv(text: &str, file: &str) -> Result<Vec<Scanpath>, InputError> {
-    if text.trim_start_matches('\u{feff}').trim().is_empty() {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let malformed = |e: csv::CsvError| {
+        InputError::new(file, e.line, None, format!("malformed CSV: {}", e.message))
+    };
+    let mut records = csv::Reader::new(text).filter(|r| !matches!(r, Ok(r) if r.is_blank()));
+    let Some(header) = records.next() else {
         return Err(empty_input(file));
-    }
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_reader(text.as_bytes());
-    let header = reader
-        .headers()
-        .map_err(|e| csv_error(text, file, &e))?
-        .clone();
-    let header_line = csv_line(text, header.position()).max(1);
-    let cols = csv_columns(&header, file, header_line)?;
+    };
+    let header = header.map_err(malformed)?;
+    let header_line = header.line;
+    let names: Vec<&str> = header.fields.iter().map(|f| f.trim()).collect();
+    let cols = csv_columns(&names, file, header_line)?;
 
     let mut scanpaths = Vec::new();
-    for record in reader.records() {
-        let record = record.map_err(|e| csv_error(text, file, &e))?;
-        if record.iter().all(str::is_empty) {
-            continue;
-        }
-        let line = csv_line(text, record.position());
-        if record.len() != header.len() {
-            let (n, m) = (record.len(), header.len());
-            return Err(match header.get(n) {
+    for record in records {
+        let record = record.map_err(malformed)?;
+        let line = record.line;
+        let record: Vec<&str> = record.fields.iter().map(|f| f.trim()).collect();
+        if record.len() != names.len() {
+            let (n, m) = (record.len(), names.len());
+            return Err(match names.get(n) {
                 Some(name) if n < m => InputError::new(
                     file,
                     line,
@@ -436,21 +464,21 @@ pub fn parse_csv(text: &str, file: &str) -> Result<Vec<Scanpath>, InputError> {
             });
         }
         let at = |field| located(file, line, field);
-        let task = parse_int(&record[cols.task])
+        let task = parse_int(record[cols.task])
             .and_then(task_index)
             .map_err(at("task"))?;
-        let col = parse_int(&record[cols.start_col])
+        let col = parse_int(record[cols.start_col])
             .and_then(|v| grid_coord(v, "column", GRID_COLS))
             .map_err(at("start_col"))?;
-        let row = parse_int(&record[cols.start_row])
+        let row = parse_int(record[cols.start_row])
             .and_then(|v| grid_coord(v, "row", GRID_ROWS))
             .map_err(at("start_row"))?;
         let start = Cell::clipped(col, row); // both checked on the grid above
         let (i, moves) = cols.moves;
         let actions = match moves {
-            Moves::Actions => parse_actions(&record[i]),
+            Moves::Actions => parse_actions(record[i]),
             Moves::Fixations => {
-                parse_fixations(&record[i]).and_then(|cells| fixations_to_actions(start, &cells))
+                parse_fixations(record[i]).and_then(|cells| fixations_to_actions(start, &cells))
             }
         }
         .map_err(at(moves.name()))?;
@@ -474,12 +502,7 @@ pub fn parse_csv(text: &str, file: &str) -> Result<Vec<Scanpath>, InputError> {
 
 /// A JSON value in messages: short, as written.
 fn shown(v: &Value) -> String {
-    let s = v.to_string();
-    if s.len() > 40 {
-        format!("{}...", &s[..s.floor_char_boundary(37)])
-    } else {
-        s
-    }
+    excerpt(&v.to_string())
 }
 
 fn json_int(v: &Value) -> Result<i64, String> {
@@ -504,13 +527,12 @@ fn json_list(v: &Value) -> Result<&[Value], String> {
 pub fn parse_jsonl(text: &str, file: &str) -> Result<Vec<Scanpath>, InputError> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut scanpaths = Vec::new();
-    for (i, raw) in text.lines().enumerate() {
-        let line = i + 1;
+    for (line, raw) in lines::numbered(text) {
         if raw.trim().is_empty() {
             continue;
         }
         let whole = |m: String| InputError::new(file, line, None, m);
-        let value: Value = serde_json::from_str(raw).map_err(|e| {
+        let value = json::from_str(raw).map_err(|e| {
             let message = e.to_string();
             let message = message
                 .rsplit_once(" at line ")
@@ -905,8 +927,13 @@ mod tests {
             assert!(got.contains(message), "{text:?}: {got:?} lacks {message:?}");
         }
         assert_eq!(err("\n \n", Format::Jsonl).0, 1);
-        // Forced CSV on JSON text: the header check speaks.
-        assert!(err(ok, Format::Csv).2.contains("missing column 'task'"));
+        // Forced CSV on JSON text: its quotes are not CSV's.
+        let (l, _, m) = err(ok, Format::Csv);
+        assert_eq!(
+            (l, m.contains("quote inside an unquoted field")),
+            (1, true),
+            "{m}"
+        );
     }
 
     #[test]
@@ -940,5 +967,224 @@ mod tests {
         );
         assert_eq!(idx(&parse_actions(" 1,2  3 ").unwrap()), [1, 2, 3]);
         assert_eq!(parse_fixations("1:1, 2:2").unwrap(), [c(1, 1), c(2, 2)]);
+    }
+
+    #[test]
+    fn an_unterminated_quote_is_an_error_at_its_line_not_a_swallowed_file() {
+        let h = "task,start_col,start_row,actions\n";
+        let e = parse(
+            &format!("{h}0,1,1,3\n0,1,1,\"3 4\n0,1,1,3\n0,1,1,3\n"),
+            Format::Auto,
+            "t.csv",
+        )
+        .unwrap_err();
+        assert_eq!(e.line, 3);
+        assert!(
+            e.to_string()
+                .starts_with("t.csv:3: malformed CSV: a quote opened"),
+            "{e}"
+        );
+        let (l, _, m) = err(&format!("{h}0,1,1,3\"4\n"), Format::Csv);
+        assert_eq!((l, m.contains("quote inside an unquoted field")), (2, true));
+        let (l, _, m) = err(&format!("{h}0,1,1,\"3\"4\n"), Format::Csv);
+        assert_eq!((l, m.contains("text after its closing quote")), (2, true));
+    }
+
+    #[test]
+    fn cr_only_lf_and_crlf_files_give_the_same_lines() {
+        let rows = [
+            "task,start_col,start_row,actions",
+            "0,1,1,3",
+            "",
+            "0,1,1,3 93",
+        ];
+        for end in ["\n", "\r\n", "\r"] {
+            let text = rows.join(end);
+            let (l, f, m) = err(&text, Format::Auto);
+            assert_eq!((l, f.as_deref()), (4, Some("actions")), "{end:?}: {m}");
+            let ok = parse(&text.replace(" 93", ""), Format::Auto, "t").unwrap();
+            assert_eq!(
+                ok.iter().map(|s| s.line).collect::<Vec<_>>(),
+                [2, 4],
+                "{end:?}"
+            );
+            let jsonl = [
+                "{\"task\":0,\"start\":[1,1],\"actions\":[3]}",
+                "",
+                "{\"task\":0}",
+            ]
+            .join(end);
+            assert_eq!(err(&jsonl, Format::Auto).0, 3, "{end:?}");
+        }
+        // Not UTF-8 on the third line of a CR-only file.
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("x.csv");
+        std::fs::write(&p, b"a\rb\r\xff\r").unwrap();
+        assert_eq!(read_input(&p).unwrap_err().line, 3);
+    }
+
+    #[test]
+    fn a_json_key_given_twice_is_an_error() {
+        let text = "{\"task\":0,\"start\":[1,1],\"actions\":[3]}\n{\"task\":3,\"task\":5,\"start\":[1,1],\"actions\":[]}\n";
+        let e = parse(text, Format::Auto, "t.jsonl").unwrap_err();
+        assert_eq!(e.line, 2);
+        assert!(e.message.contains("key 'task' given twice"), "{e}");
+        let e = parse(
+            "{\"task\":0,\"start\":[1,1],\"fixations\":[[2,2]],\"fixations\":[]}",
+            Format::Jsonl,
+            "t",
+        )
+        .unwrap_err();
+        assert!(e.message.contains("key 'fixations' given twice"), "{e}");
+    }
+
+    #[test]
+    fn a_huge_field_is_quoted_as_a_short_excerpt() {
+        let huge = "7".repeat(10 << 20);
+        let h = "task,start_col,start_row,actions\n";
+        for text in [
+            format!("{h}x{huge},1,1,3\n"),
+            format!("{h}0,1,1,3 x{huge}\n"),
+            format!("task,start_col,start_row,fixations\n0,1,1,{huge}\n"),
+            format!("{{\"task\":\"{huge}\",\"start\":[1,1],\"actions\":[]}}"),
+            format!("{{\"task\":0,\"start\":[1,1],\"actions\":[{huge}.5]}}"),
+            format!("{{\"{huge}\":0,\"{huge}\":0}}"),
+        ] {
+            let e = parse(&text, Format::Auto, "t").unwrap_err().to_string();
+            assert!(e.len() < 200, "{}", &e[..e.len().min(300)]);
+        }
+        assert!(parse_cell(&huge).unwrap_err().len() < 200);
+    }
+
+    mod properties {
+        use super::*;
+        use proptest::prelude::*;
+
+        /// (task, start, actions) of one scanpath.
+        type Path = (usize, (u8, u8), Vec<u32>);
+
+        fn scanpaths() -> impl Strategy<Value = Vec<Path>> {
+            let one = (
+                0usize..20,
+                (0u8..33, 0u8..22),
+                prop::collection::vec(0u32..81, 0..30),
+            );
+            prop::collection::vec(one, 1..12)
+        }
+
+        fn expected(paths: &[Path], lines: &[usize]) -> Vec<Scanpath> {
+            paths
+                .iter()
+                .zip(lines)
+                .map(|((task, (col, row), actions), &line)| Scanpath {
+                    line,
+                    task: *task,
+                    start: Cell::new(*col as i32, *row as i32).unwrap(),
+                    actions: actions.iter().map(|&a| Action::new(a).unwrap()).collect(),
+                })
+                .collect()
+        }
+
+        /// One line end per file: mixing them is ambiguous (a CR line end then an LF one reads
+        /// as one CRLF), as it is to an editor.
+        fn line_end() -> impl Strategy<Value = &'static str> {
+            prop::sample::select(vec!["\n", "\r\n", "\r"])
+        }
+
+        /// How a scanpath's actions field is written: plain, quoted with commas, or quoted with
+        /// a line end inside (one more line).
+        #[derive(Clone, Copy, Debug)]
+        enum Style {
+            Plain,
+            Quoted,
+            Multiline,
+        }
+
+        fn style() -> impl Strategy<Value = Style> {
+            prop::sample::select(vec![Style::Plain, Style::Quoted, Style::Multiline])
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(256))]
+
+            #[test]
+            fn csv_with_any_line_end_blank_lines_and_quotes_reads_the_same_records_and_lines(
+                paths in scanpaths(),
+                end in line_end(),
+                blanks in prop::collection::vec(0usize..3, 12),
+                styles in prop::collection::vec(style(), 12),
+                bom in any::<bool>(),
+                final_end in any::<bool>(),
+            ) {
+                let mut text = String::from(if bom { "\u{feff}" } else { "" });
+                text += CSV_HEADER;
+                let mut line = 1;
+                let mut lines = Vec::new();
+                for (i, (task, (col, row), actions)) in paths.iter().enumerate() {
+                    for _ in 0..blanks[i] {
+                        text += end;
+                        line += 1;
+                    }
+                    text += end;
+                    line += 1;
+                    lines.push(line);
+                    let list: Vec<String> = actions.iter().map(u32::to_string).collect();
+                    let field = match styles[i] {
+                        Style::Plain => list.join(" "),
+                        Style::Quoted => format!("\"{}\"", list.join(", ")),
+                        Style::Multiline => {
+                            line += 1;
+                            format!("\"{}{end}\"", list.join(" "))
+                        }
+                    };
+                    text += &format!("{task},{col},{row},{field}");
+                }
+                if final_end {
+                    text += end;
+                }
+                let got = parse(&text, Format::Auto, "t.csv");
+                prop_assert_eq!(got, Ok(expected(&paths, &lines)));
+            }
+
+            #[test]
+            fn jsonl_with_any_line_end_and_blank_lines_reads_the_same_records_and_lines(
+                paths in scanpaths(),
+                end in line_end(),
+                blanks in prop::collection::vec(0usize..3, 12),
+            ) {
+                let mut text = String::new();
+                let mut line = 0;
+                let mut lines = Vec::new();
+                for (i, (task, (col, row), actions)) in paths.iter().enumerate() {
+                    for _ in 0..blanks[i] {
+                        text += end;
+                        line += 1;
+                    }
+                    line += 1;
+                    lines.push(line);
+                    text += &format!("{{\"task\":{task},\"start\":[{col},{row}],\"actions\":{actions:?}}}{end}");
+                }
+                prop_assert_eq!(parse(&text, Format::Auto, "t"), Ok(expected(&paths, &lines)));
+            }
+
+            #[test]
+            fn garbage_never_panics_and_every_error_is_one_short_line_within_the_file(
+                text in prop_oneof![
+                    any::<String>(),
+                    "[\"{},:\\[\\]\r\n 0-9a-z\u{feff}]{0,200}",
+                    "(task,start_col,start_row,actions|\\{\"task\":)[\"{},:\\[\\]\r\n 0-9]{0,200}",
+                ],
+            ) {
+                for format in [Format::Auto, Format::Csv, Format::Jsonl] {
+                    if let Err(e) = parse(&text, format, "g") {
+                        let shown = e.to_string();
+                        prop_assert!(!shown.contains(['\n', '\r']), "{:?}", shown);
+                        prop_assert!(shown.len() < 300, "{:?}", shown);
+                        let lines = 1 + lines::count_line_ends(text.as_bytes());
+                        prop_assert!((1..=lines).contains(&e.line), "{} of {}", e.line, lines);
+                    }
+                }
+            }
+        }
     }
 }

@@ -35,7 +35,10 @@ use std::path::PathBuf;
 use cawm_core::assets::AssetError;
 
 pub mod cli;
+pub mod csv;
 pub mod input;
+pub mod json;
+pub mod lines;
 pub mod random;
 pub mod render;
 pub mod replay;

@@ -385,3 +385,53 @@ fn bad_render_and_scanpath_inputs_fail_and_write_nothing() {
     );
     assert!(e.contains("cell (33, 0) is off the 33x22 grid"), "{e}");
 }
+
+#[test]
+fn malformed_inputs_fail_with_one_line_naming_the_file_and_line() {
+    let d = tempfile::tempdir().unwrap();
+    let m = manifest();
+    let h = "task,start_col,start_row,actions";
+    let huge = "9".repeat(10 << 20);
+    let cases: Vec<(String, &str)> = vec![
+        // The quote on line 3 never closes: it would swallow lines 4 and 5.
+        (
+            format!("{h}\n0,1,1,3\n0,1,1,\"3 4\n0,1,1,3\n0,1,1,3\n"),
+            "error: bad:3: malformed CSV: a quote opened on this line is never closed",
+        ),
+        // CR-only line ends: the bad action stands on line 4.
+        (
+            format!("{h}\r0,1,1,3\r\r0,1,1,93\r"),
+            "error: bad:4: field 'actions': action 93 out of range (0..81)",
+        ),
+        (
+            "{\"task\":0,\"start\":[1,1],\"actions\":[3]}\n{\"task\":3,\"task\":5,\"start\":[1,1],\"actions\":[]}\n".into(),
+            "error: bad:2: invalid JSON at column 16: key 'task' given twice",
+        ),
+        (
+            format!("{h}\n0,1,1,3 {huge}\n"),
+            "error: bad:2: field 'actions': '9999999999999999999999999999999999999... (10485760 bytes)' is not an action index",
+        ),
+    ];
+    for (input, message) in cases {
+        std::fs::write(d.path().join("bad"), &input).unwrap();
+        let e = fails(d.path(), &["replay", "--manifest", &m, "bad"], "");
+        assert!(e.starts_with(message), "{}", &e[..e.len().min(300)]);
+        assert_eq!(e.lines().count(), 1, "{}", &e[..e.len().min(300)]);
+        assert!(e.len() < 300);
+        let e = fails(
+            d.path(),
+            &[
+                "render",
+                "--manifest",
+                &m,
+                "--scanpath",
+                "bad",
+                "--out",
+                "o.png",
+            ],
+            "",
+        );
+        assert!(e.starts_with(message), "render: {}", &e[..e.len().min(300)]);
+        assert!(!d.path().join("o.png").exists());
+    }
+}
