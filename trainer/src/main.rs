@@ -39,7 +39,7 @@ fn main() -> ExitCode {
         Command::Scanpath(command) => {
             cawm_scanpath::cli::run(command, &mut out, &mut err).map_err(Into::into)
         }
-        Command::Train(args) => train::run(args, &mut err).map_err(Into::into),
+        Command::Train(args) => train::run(args, &mut out, &mut err).map_err(Into::into),
         Command::Replicate(args) => replicate::run(args, &mut err)
             .map(|_| ())
             .map_err(Into::into),

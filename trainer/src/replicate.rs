@@ -289,7 +289,9 @@ fn spawn(
     let log = std::fs::File::create(spec.log(&args.out)).map_err(|e| e.to_string())?;
     let err = log.try_clone().map_err(|e| e.to_string())?;
     let mut cmd = Command::new(bin);
-    cmd.arg("train").arg("--out").arg(&dir).arg("--quiet");
+    // Not --quiet: the run's log keeps its configuration and context lines for diagnosis (no
+    // progress bar is drawn into a file).
+    cmd.arg("train").arg("--out").arg(&dir);
     if resume {
         cmd.arg("--resume");
     } else {

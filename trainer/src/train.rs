@@ -191,6 +191,22 @@ pub struct FinalEval {
     pub context_init: Option<String>,
 }
 
+impl FinalEval {
+    /// The one line that sums the run up: `final evaluation (N episodes): success .., mean
+    /// steps .. (random .. / .., known target .. steps)`; what `train --quiet` prints.
+    pub fn summary(&self) -> String {
+        format!(
+            "final evaluation ({} episodes): success {:.3}, mean steps {:.2} (random {:.3} / {:.2}, known target {:.2} steps)",
+            self.episodes,
+            self.success_rate,
+            self.mean_steps,
+            self.references.random_success_rate,
+            self.references.random_mean_steps,
+            self.references.optimal_mean_steps,
+        )
+    }
+}
+
 /// Counters and generator states saved with a checkpoint (the `state` section, JSON).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct Progress {
@@ -545,17 +561,7 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
     };
     let json = serde_json::to_string_pretty(&fin).expect("a FinalEval serializes");
     write_atomic(&run.final_eval_path(), json.as_bytes())?;
-    let _ = writeln!(
-        log,
-        "final evaluation ({} episodes): success {:.3}, mean steps {:.2} (random {:.3} / {:.2}, known target {:.2} steps); {:.0} s",
-        fin.episodes,
-        fin.success_rate,
-        fin.mean_steps,
-        fin.references.random_success_rate,
-        fin.references.random_mean_steps,
-        fin.references.optimal_mean_steps,
-        p.wall_s
-    );
+    let _ = writeln!(log, "{}; {:.0} s", fin.summary(), p.wall_s);
     Ok(Some(fin))
 }
 
@@ -1229,7 +1235,8 @@ pub struct TrainArgs {
     /// Stop after this many training episodes as if killed (for testing --resume).
     #[arg(long, hide = true)]
     pub stop_after: Option<u64>,
-    /// No progress bar.
+    /// Print only the final evaluation line, on stdout (no configuration, it is in the run
+    /// folder's config.toml; no progress bar). Errors still go to stderr.
     #[arg(long)]
     pub quiet: bool,
 }
@@ -1308,8 +1315,9 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig, TrainError> {
     TrainConfig::from_toml(&text).map_err(|e| TrainError::Usage(format!("config: {e}")))
 }
 
-/// `cawm-train train`: resolve the config, then [`train`].
-pub fn run(args: &TrainArgs, log: &mut dyn Write) -> Result<(), TrainError> {
+/// `cawm-train train`: resolve the config, then [`train`], logging to `log`; with `--quiet`
+/// nothing is logged and only the run folder and [`FinalEval::summary`] go to `out`.
+pub fn run(args: &TrainArgs, out: &mut dyn Write, log: &mut dyn Write) -> Result<(), TrainError> {
     let config = resolve_config(args)?;
     let opts = TrainOptions {
         config,
@@ -1318,7 +1326,13 @@ pub fn run(args: &TrainArgs, log: &mut dyn Write) -> Result<(), TrainError> {
         stop_after_episodes: args.stop_after,
         progress: !args.quiet,
     };
-    train(&opts, log)?;
+    if !args.quiet {
+        train(&opts, log)?;
+        return Ok(());
+    }
+    if let Some(fin) = train(&opts, &mut std::io::sink())? {
+        let _ = writeln!(out, "{}: {}", args.out.display(), fin.summary());
+    }
     Ok(())
 }
 

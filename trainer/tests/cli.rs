@@ -65,3 +65,51 @@ fn replay_scanpath_and_render_run_through_cawm_train() {
         "error: <stdin>:2: field 'actions': action 93 out of range (0..81)\n"
     );
 }
+
+#[test]
+fn train_quiet_prints_only_the_final_line() {
+    let d = tempfile::tempdir().unwrap();
+    let run = d.path().join("run");
+    let run = run.to_str().unwrap();
+    let mut args = vec![
+        "train",
+        "--preset",
+        "tiny",
+        "--variant",
+        "byol",
+        "--tasks",
+        "3,5",
+        "--episodes",
+        "16",
+        "--seed",
+        "1",
+        "--out",
+        run,
+        "--quiet",
+    ];
+    for kv in [
+        "num_envs=8",
+        "envs_per_task=4",
+        "rounds_per_update=2",
+        "update_epochs=1",
+        "minibatch_steps=64",
+        "eval_every_episodes=16",
+        "checkpoint_every_episodes=16",
+        "reference_episodes=100",
+        
+    ] {
+        args.extend(["--set", kv]);
+    }
+    let out = cawm_train(&args, "");
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert_eq!(text(&out.stderr), "", "nothing on stderr");
+    let stdout = text(&out.stdout);
+    assert_eq!(stdout.lines().count(), 1, "{stdout}");
+    assert!(
+        stdout.starts_with(&format!("{run}: final evaluation (100 episodes): success ")),
+        "{stdout}"
+    );
+    // The configuration is in the run folder instead.
+    let config = std::fs::read_to_string(d.path().join("run/config.toml")).unwrap();
+    assert!(config.contains("total_episodes = 16"), "{config}");
+}
