@@ -19,7 +19,7 @@ from ._native import Agent, Tasks
 from .env import MultiFoEEnv
 from .vector import VectorEnv
 
-__all__ = ["Agent", "MultiFoEEnv", "Tasks", "VectorEnv", "NUM_ACTIONS", "MAX_STEPS", "action_offset"]
+__all__ = ["Agent", "MultiFoEEnv", "Tasks", "VectorEnv", "NUM_ACTIONS", "MAX_STEPS", "action_offset", "replay"]
 
 NUM_ACTIONS: int = _native.NUM_ACTIONS
 MAX_STEPS: int = _native.MAX_STEPS
@@ -31,6 +31,16 @@ def action_offset(action: int) -> tuple[int, int]:
     if not 0 <= a < NUM_ACTIONS:
         raise ValueError(f"action index {a} is out of range (0..81)")
     return a % 9 - 4, a // 9 - 4
+
+
+def replay(task: int, start: tuple[int, int], actions, manifest=None) -> list[dict]:
+    """The per-step records of ``cawm-scanpath replay`` (``cawm-train replay``) for the scanpath
+    ``start`` ``(col, row)`` + ``actions`` (indices 0..81) on task ``task``: one dict per step,
+    step 0 the start, with ``task``, ``step``, ``col``, ``row``, ``reward``, ``terminated``,
+    ``truncated``. Saccades after the episode ended are not played. ``manifest``: a user's task set."""
+    from .env import load_tasks
+
+    return load_tasks(manifest).replay(int(task), tuple(start), [int(a) for a in actions])
 
 
 def _register() -> None:

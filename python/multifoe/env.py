@@ -42,7 +42,7 @@ class MultiFoEEnv(gymnasium.Env):
     ``manifest`` reads a user's task set (TOML, as ``assets/tasks.toml``).
     """
 
-    metadata = {"render_modes": [], "render_fps": 4}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(self, task: int | None = None, manifest: str | os.PathLike | None = None, render_mode: str | None = None):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -83,6 +83,13 @@ class MultiFoEEnv(gymnasium.Env):
     def step(self, action):
         obs, reward, terminated, truncated = self._env.step(operator.index(action))
         return obs, reward, terminated, truncated, self._info()
+
+    def render(self):
+        """``render_mode="rgb_array"``: the ``(800, 1200, 3)`` scene with the grid, the target, the
+        gaze and the scanpath so far (``cawm-scanpath render``'s picture); else ``None``."""
+        if self.render_mode == "rgb_array":
+            return self._env.render()
+        return None
 
     @property
     def scanpath(self) -> list[tuple[int, int]]:

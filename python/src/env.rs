@@ -4,8 +4,14 @@
 use std::sync::Arc;
 
 use cawm_core::assets::TaskSet;
-use cawm_core::env::{OBS_CHANNELS, OBS_LEN, OBS_SIZE, Observation, TaskId};
-use numpy::{PyArray3, PyArrayMethods};
+use cawm_core::env::{
+    Action, Cell, OBS_CHANNELS, OBS_LEN, OBS_SIZE, Observation, SCENE_HEIGHT, SCENE_WIDTH, TaskId,
+};
+use cawm_scanpath::Scanpath;
+use cawm_scanpath::render::draw_task;
+use cawm_scanpath::replay::play;
+use image::RgbImage;
+use numpy::{PyArray1, PyArray3, PyArrayMethods};
 use pyo3::prelude::*;
 
 use crate::error::value_error;
@@ -21,6 +27,8 @@ pub struct Env {
     slot: Slot,
     /// Gaze cells of the current episode, start first.
     path: Vec<(u8, u8)>,
+    /// The saccades of the current episode, for rendering.
+    actions: Vec<Action>,
 }
 
 /// A new `(84, 84, 3)` uint8 array filled by `fill`.
@@ -57,6 +65,7 @@ impl Env {
             active,
             slot: Slot::new(seed),
             path: Vec::new(),
+            actions: Vec::new(),
         })
     }
 
@@ -89,6 +98,7 @@ impl Env {
                 .map_err(value_error)
         })?;
         self.path.clear();
+        self.actions.clear();
         self.path.push(self.cell()?);
         Ok(obs)
     }
@@ -107,6 +117,7 @@ impl Env {
         })?;
         let step = step.ok_or_else(|| value_error("no step was taken"))?;
         self.path.push((step.cell.col(), step.cell.row()));
+        self.actions.push(action);
         Ok((obs, f64::from(step.reward), step.terminated, step.truncated))
     }
 
@@ -130,6 +141,31 @@ impl Env {
     #[getter]
     fn steps(&self) -> u8 {
         self.slot.episode().map_or(0, |e| e.steps())
+    }
+
+    /// The scene of the current episode with the grid, the target, the gaze and the scanpath so
+    /// far: `cawm-scanpath render`'s picture, as a new `(800, 1200, 3)` uint8 array.
+    fn render<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let (col, row) = *self
+            .path
+            .first()
+            .ok_or_else(|| value_error("reset() first"))?;
+        let task = self.slot.task() as usize;
+        let spec = &self.set.specs()[task];
+        let start = Cell::new(i32::from(col), i32::from(row)).map_err(value_error)?;
+        let pixels = self.set.pixels(task).to_vec();
+        let mut img = RgbImage::from_raw(SCENE_WIDTH as u32, SCENE_HEIGHT as u32, pixels)
+            .ok_or_else(|| value_error("scene of the wrong size"))?;
+        let path = Scanpath {
+            line: 0,
+            task,
+            start,
+            actions: self.actions.clone(),
+        };
+        let replay = play(start, spec.target, &self.actions);
+        draw_task(&mut img, task, spec, Some((&path, &replay)));
+        let flat = PyArray1::from_vec(py, img.into_raw());
+        Ok(flat.reshape([SCENE_HEIGHT, SCENE_WIDTH, 3])?.into_any())
     }
 
     /// The gaze cells of the current episode so far, start first.

@@ -9,6 +9,7 @@ use cawm_core::assets::TaskSet;
 use cawm_core::env::{Cell, EnvError, SCENE_HEIGHT, SCENE_WIDTH, Scene, TaskId};
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
 use crate::error::value_error;
 
@@ -114,6 +115,43 @@ impl Tasks {
             .specs()
             .iter()
             .map(|s| (s.target.col(), s.target.row()))
+            .collect()
+    }
+
+    /// `cawm-scanpath replay`'s records of the scanpath `start` (`(col, row)`) + `actions` on
+    /// task `task`: one dict per step (step 0 is the start) with `task`, `step`, `col`, `row`,
+    /// `reward`, `terminated`, `truncated`. Saccades past the episode's end are not played.
+    fn replay<'py>(
+        &self,
+        py: Python<'py>,
+        task: i64,
+        start: (i64, i64),
+        actions: Vec<i64>,
+    ) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        let t = Tasks::check(&self.set, task)?;
+        let start = crate::slot::cell(start).map_err(value_error)?;
+        let actions = actions
+            .iter()
+            .enumerate()
+            .map(|(i, &a)| {
+                crate::slot::action(a).map_err(|e| value_error(format!("saccade {i}: {e}")))
+            })
+            .collect::<PyResult<Vec<_>>>()?;
+        let records = cawm_scanpath::replay(self.set.specs(), t as usize, start, &actions)
+            .map_err(value_error)?;
+        records
+            .iter()
+            .map(|r| {
+                let d = PyDict::new(py);
+                d.set_item("task", r.task)?;
+                d.set_item("step", r.step)?;
+                d.set_item("col", r.col)?;
+                d.set_item("row", r.row)?;
+                d.set_item("reward", f64::from(r.reward))?;
+                d.set_item("terminated", r.terminated)?;
+                d.set_item("truncated", r.truncated)?;
+                Ok(d)
+            })
             .collect()
     }
 
