@@ -19,4 +19,5 @@ pub mod replicate;
 pub mod rollout;
 pub mod run;
 pub mod shortcut;
+pub mod shortcut_replay;
 pub mod train;

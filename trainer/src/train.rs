@@ -68,7 +68,7 @@ use crate::rollout::{
 use crate::run::{
     MetricsRow, RunDir, RunError, decode_sections, encode_sections, write_atomic, write_metrics_csv,
 };
-use crate::shortcut::ShortcutReplay;
+use crate::shortcut_replay::ShortcutReplay;
 
 /// Why a training run could not start or go on.
 #[derive(Debug, thiserror::Error)]

@@ -37,7 +37,10 @@ fn text(bytes: &[u8]) -> String {
 #[test]
 fn replay_scanpath_and_render_run_through_cawm_train() {
     // (7,13) -> (11,13) -> (15,13): task 0's target, met by the second saccade.
-    let out = cawm_train(&["replay", "-"], "task,start_col,start_row,actions\n0,7,13,44 44\n");
+    let out = cawm_train(
+        &["replay", "-"],
+        "task,start_col,start_row,actions\n0,7,13,44 44\n",
+    );
     assert!(out.status.success(), "{}", text(&out.stderr));
     let last = text(&out.stdout).lines().last().unwrap().to_owned();
     assert_eq!(
@@ -58,7 +61,10 @@ fn replay_scanpath_and_render_run_through_cawm_train() {
     let img = image::open(png).unwrap().into_rgb8();
     assert_eq!(img.dimensions(), (1200, 800));
 
-    let out = cawm_train(&["replay", "-"], "task,start_col,start_row,actions\n0,1,1,93\n");
+    let out = cawm_train(
+        &["replay", "-"],
+        "task,start_col,start_row,actions\n0,1,1,93\n",
+    );
     assert!(!out.status.success());
     assert_eq!(
         text(&out.stderr),
@@ -96,7 +102,6 @@ fn train_quiet_prints_only_the_final_line() {
         "eval_every_episodes=16",
         "checkpoint_every_episodes=16",
         "reference_episodes=100",
-        
     ] {
         args.extend(["--set", kv]);
     }

@@ -50,6 +50,7 @@
 mod error;
 mod policy;
 mod q8;
+mod regions;
 mod workspace;
 
 pub use error::AgentError;

@@ -7,7 +7,7 @@
 //! (`i32`), the LSTM input `x = [z, e(a), c_task]` (`i8`), `h` (`i16`, Q15), `c` (`i32`, Q15), the
 //! gates (`i32`, Q12) and the 81 logits (`i32`, Q16). Every region starts on a word.
 
-use super::workspace::{conv_regions, max};
+use super::regions::{conv_regions, max};
 use crate::model::{ContextEncoderArch, ConvStack, EncoderArch, ModelArch, ResNetArch};
 use crate::nn::conv::Input;
 use crate::nn::q8::as_i8;

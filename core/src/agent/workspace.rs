@@ -8,9 +8,9 @@
 //! 84x84, with 82,944 of patches (whole maps of the deep layers, so that their weights are read
 //! once per convolution).
 
-use crate::model::{
-    ContextArch, ContextEncoderArch, ConvStack, EncoderArch, ModelArch, ResNetArch,
-};
+use super::q8::Q8Layout;
+use super::regions::{conv_regions, max};
+use crate::model::{ContextArch, ContextEncoderArch, EncoderArch, ModelArch, ResNetArch};
 use crate::weights::Precision;
 
 /// Offsets and lengths of the workspace regions for one architecture.
@@ -25,37 +25,6 @@ pub(crate) struct Layout {
     pub(crate) gates: usize,
     pub(crate) logits: usize,
     pub(crate) total: usize,
-}
-
-/// `max` in a `const fn` (shared by the f32 and q8 layouts).
-pub(crate) const fn max(a: usize, b: usize) -> usize {
-    if a > b { a } else { b }
-}
-
-/// The largest regions a conv stack needs, in elements, folded into `r`: `[even, odd,
-/// patches, wide]` (outputs of even- and odd-numbered layers, the im2col patches of one output
-/// row, and `wide_rows` rows of one layer's weights). Shared by the f32 and q8 layouts, and by
-/// the observation and the context encoders, which use the same regions one after the other.
-pub(crate) const fn conv_regions(
-    convs: ConvStack,
-    obs_size: usize,
-    wide_rows: usize,
-    mut r: [usize; 4],
-) -> [usize; 4] {
-    let mut side = obs_size;
-    let mut i = 0;
-    while i < convs.num_layers() {
-        let l = convs.layer(i);
-        let os = l.out_size(side);
-        let out = l.out_channels * os * os;
-        let patch = l.in_channels * l.kernel * l.kernel;
-        r[i % 2] = max(r[i % 2], out);
-        r[2] = max(r[2], os * patch);
-        r[3] = max(r[3], wide_rows * patch);
-        side = os;
-        i += 1;
-    }
-    r
 }
 
 /// [`conv_regions`] for a ResNet-18: its scratch in the even region, its block-input map in
@@ -135,10 +104,7 @@ impl Layout {
 /// assert!(LEN > 112_896 + 28_224 + 82_944 && LEN * 4 < 1_000_000);
 /// ```
 pub const fn workspace_len(arch: &ModelArch) -> usize {
-    max(
-        Layout::new(arch).total,
-        super::q8::Q8Layout::new(arch).total,
-    )
+    max(Layout::new(arch).total, Q8Layout::new(arch).total)
 }
 
 /// Length in f32 of the workspace for `arch` at one precision: what [`workspace_len`] gives
@@ -157,7 +123,7 @@ pub const fn workspace_len(arch: &ModelArch) -> usize {
 /// ```
 pub const fn workspace_len_for(arch: &ModelArch, precision: Precision) -> usize {
     match precision {
-        Precision::Q8 => super::q8::Q8Layout::new(arch).total,
+        Precision::Q8 => Q8Layout::new(arch).total,
         Precision::F32 | Precision::F16 => Layout::new(arch).total,
     }
 }
