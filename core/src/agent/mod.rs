@@ -51,6 +51,7 @@ pub mod efficientnet;
 mod error;
 mod policy;
 mod q8;
+mod regions;
 mod workspace;
 
 pub use error::AgentError;
