@@ -158,7 +158,7 @@ fn decisions(c: &mut Criterion) {
         };
         g.sample_size(samples);
         let arch = ModelArch::new(preset, Variant::Byol);
-        let device = Device::default();
+        let device = Device::flex();
         device.seed(SEED);
         let burn_agent = init_agent(&arch, &device).valid();
         for (precision, file) in core_files(&burn_agent, &arch) {

@@ -99,7 +99,7 @@ pub fn record(
             tasks.len()
         )));
     }
-    let device = burn::tensor::Device::default();
+    let device = burn::tensor::Device::flex();
     let mut episodes = Vec::with_capacity(ids.len() * starts_per_task);
     for &id in ids {
         for start in eval_starts(seed, id, starts_per_task) {

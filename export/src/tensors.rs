@@ -255,7 +255,7 @@ mod tests {
 
     #[test]
     fn every_tensor_comes_out_in_file_order_with_the_core_shapes() {
-        let device = Device::default();
+        let device = Device::flex();
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
         let agent = cawm_trainer::nn::init::module(|| init_agent(&arch, &device));
         let ts = agent_tensors(&agent, &arch).unwrap();
@@ -271,7 +271,7 @@ mod tests {
 
     #[test]
     fn linear_and_lstm_weights_are_transposed_to_out_by_in() {
-        let device = Device::default();
+        let device = Device::flex();
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
         let agent = cawm_trainer::nn::init::module(|| init_agent(&arch, &device));
         let ts = agent_tensors(&agent, &arch).unwrap();
@@ -302,7 +302,7 @@ mod tests {
 
     #[test]
     fn a_checkpoint_of_another_preset_is_refused_naming_the_tensor() {
-        let device = Device::default();
+        let device = Device::flex();
         let tiny = ModelArch::new(Preset::Tiny, Variant::Byol);
         let small = ModelArch::new(Preset::Small, Variant::Byol);
         let agent = cawm_trainer::nn::init::module(|| init_agent(&tiny, &device));
@@ -313,7 +313,7 @@ mod tests {
 
     #[test]
     fn non_finite_weights_are_refused_naming_the_tensor() {
-        let device = Device::default();
+        let device = Device::flex();
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
         let mut agent = cawm_trainer::nn::init::module(|| init_agent(&arch, &device));
         let b = cawm_trainer::nn::init::drawing(|| {
@@ -327,7 +327,7 @@ mod tests {
 
     #[test]
     fn resnet_tensors_are_folded_with_the_core_shapes() {
-        let device = Device::default();
+        let device = Device::flex();
         let arch = ModelArch::new(Preset::Paper, Variant::Byol);
         let agent = cawm_trainer::nn::init::module(|| init_agent(&arch, &device));
         let ts = agent_tensors(&agent, &arch).unwrap();

@@ -61,7 +61,7 @@ fn perturb_resnet(r: &mut ResNet18, rng: &mut Rng, device: &Device) {
 
 /// A fresh paper agent of `variant` (BatchNorms perturbed), with its context source.
 fn paper_agent(variant: Variant, seed: u64) -> Trained {
-    let device = Device::default();
+    let device = Device::flex();
     let arch = ModelArch::new(Preset::Paper, variant);
     let mut rng = Rng::seed(seed);
     let mut agent = cawm_trainer::nn::init::seeded(&device, seed, || {
@@ -109,7 +109,7 @@ struct Parity {
 /// burn's and the core's decisions on the episode of `CELLS` (burn's action feeds both as
 /// `a_{t-1}`, so that every step compares the two on the same history).
 fn parity(trained: &Trained, precision: Precision, tasks: &TaskSet) -> Parity {
-    let device = Device::default();
+    let device = Device::flex();
     let tasks = tasks.tasks();
     let scene = &tasks[TASK].scene;
     let file = cawm_export::weights::encode(trained, precision, None).unwrap();

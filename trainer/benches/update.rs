@@ -23,8 +23,8 @@ fn bench(c: &mut Criterion) {
     let active: Vec<u16> = (0..tasks.len() as u16).collect();
     let cfg = TrainConfig::new(Preset::Small, Variant::Byol);
     let arch = ModelArch::new(Preset::Small, Variant::Byol);
-    let device = Device::default().autodiff();
-    let plain = Device::default();
+    let device = Device::flex().autodiff();
+    let plain = Device::flex();
     let rng = cawm_trainer::nn::init::DeviceRng::lock();
     let learner = fresh_learner(&arch, &cfg, &device, &rng);
     let rollout_agent = learner.agent.valid();

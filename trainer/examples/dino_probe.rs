@@ -37,11 +37,11 @@ fn main() {
     let set = TaskSet::load(std::path::Path::new("assets/tasks.toml")).unwrap();
     let tasks = set.tasks();
     let active: Vec<TaskId> = (0..tasks.len() as TaskId).collect();
-    let device = Device::default().autodiff();
+    let device = Device::flex().autodiff();
     device.seed(cfg.seed);
     let arch = ModelArch::new(preset, Variant::Cawm);
     let mut learner = ContextLearner::new(&arch, &cfg, tasks.len(), &device);
-    let plain = Device::default();
+    let plain = Device::flex();
     let mut rng = Rng::seed(7);
     let report = |l: &ContextLearner, step: usize, loss: f64, secs: f64| {
         let q = l.inference(&cfg).quality(

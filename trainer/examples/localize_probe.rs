@@ -21,7 +21,7 @@ fn main() {
     let set = TaskSet::load(std::path::Path::new("assets/tasks.toml")).unwrap();
     let tasks = set.tasks();
     let t = &tasks[task];
-    let device = Device::default().autodiff();
+    let device = Device::flex().autodiff();
     device.seed(0);
     let arch = ModelArch::new(Preset::Small, Variant::Byol);
     let mut agent = init_agent(&arch, &device);

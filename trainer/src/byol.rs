@@ -232,7 +232,7 @@ mod tests {
 
     #[test]
     fn normalized_l2_matches_the_hand_computation() {
-        let device = Device::default();
+        let device = Device::flex();
         let p = Tensor::<4>::from_floats([[[[2.0, 0.0], [1.0, 1.0]]]], &device);
         let y = Tensor::<4>::from_floats([[[[0.0, 3.0], [2.0, 2.0]]]], &device);
         let l: Vec<f32> = normalized_l2(p, y).into_data().try_into_vec().unwrap();
@@ -244,7 +244,7 @@ mod tests {
 
     #[test]
     fn targets_are_the_later_embeddings() {
-        let device = Device::default();
+        let device = Device::flex();
         let z = Tensor::<3>::from_floats([[[1.0], [2.0], [3.0]]], &device);
         let t: Vec<f32> = open_loop_targets(z, 2).into_data().try_into_vec().unwrap();
         // t=0: [z1, z2], t=1: [z2, 0], t=2: [0, 0]

@@ -47,6 +47,10 @@ pub struct TrainConfig {
     pub tasks: Vec<u16>,
     /// Training episodes in the whole run (the paper: 4000).
     pub total_episodes: u64,
+    /// Compute device: `cpu` (burn-flex) or `wgpu` (a GPU; builds with the `wgpu` feature),
+    /// see [`crate::device`]. Older run folders, without the field, ran on `cpu`.
+    #[serde(default = "default_device")]
+    pub device: String,
 
     // --- rollouts ----------------------------------------------------------------------------
     /// Parallel episodes per rollout round (M).
@@ -213,6 +217,7 @@ impl TrainConfig {
             manifest: PathBuf::from("assets/tasks.toml"),
             tasks: Vec::new(),
             total_episodes,
+            device: default_device(),
             num_envs,
             envs_per_task: num_envs / 2,
             rounds_per_update: 1,
@@ -286,6 +291,7 @@ impl TrainConfig {
     pub fn validate(&self, num_tasks: usize) -> Result<(), ConfigError> {
         self.preset()?;
         self.variant()?;
+        crate::device::ComputeDevice::from_config(&self.device)?;
         let positive = |field: &'static str, v: u64| {
             if v == 0 {
                 Err(bad(field, v, "must be at least 1"))
@@ -441,6 +447,10 @@ impl TrainConfig {
     pub fn from_toml(text: &str) -> Result<TrainConfig, String> {
         toml::from_str(text).map_err(|e| e.to_string())
     }
+}
+
+fn default_device() -> String {
+    "cpu".into()
 }
 
 fn default_shortcut_buffer() -> usize {

@@ -754,7 +754,7 @@ mod tests {
     fn tiny_dino() -> (TrainConfig, DinoLearner) {
         let mut cfg = TrainConfig::new(Preset::Tiny, Variant::Cawm);
         cfg.dino_num_prototypes = 8;
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let arch = ModelArch::new(Preset::Tiny, Variant::Cawm);
         let learner =
             crate::nn::init::seeded(&device, 1, || ContextLearner::new(&arch, &cfg, 2, &device));
@@ -794,7 +794,7 @@ mod tests {
         let px = scenes();
         let tasks = tasks(&px);
         let (cfg, mut d) = tiny_dino();
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         d.total_steps = 10;
         assert!(!d.teacher.prototypes.weight.val().is_require_grad());
         assert_eq!(
@@ -882,7 +882,7 @@ mod tests {
         .map(|&(t, c)| record(t, c))
         .collect();
         let mut learner = ContextLearner::Dino(Box::new(d));
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         learner.after_update(&records, &tasks, &cfg, &device);
         let ContextLearner::Dino(d) = learner else {
             unreachable!()
@@ -899,7 +899,7 @@ mod tests {
     fn every_source_gives_contexts_of_the_right_size_and_the_probe_reads_them() {
         let px = scenes();
         let tasks = tasks(&px);
-        let device = Device::default();
+        let device = Device::flex();
         let obs = vec![7u8; 3 * OBS_LEN];
         let ids = [0u16, 1, 1];
         let mut rng = Rng::seed(3);
@@ -944,7 +944,7 @@ mod tests {
     #[test]
     fn encoder_weights_load_from_a_safetensors_file() {
         let (_, mut d) = tiny_dino();
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let arch = ModelArch::new(Preset::Tiny, Variant::Cawm)
             .context()
             .unwrap();

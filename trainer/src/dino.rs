@@ -173,7 +173,7 @@ mod tests {
 
     #[test]
     fn the_loss_matches_the_hand_computation() {
-        let d = Device::default();
+        let d = Device::flex();
         // Teacher logits [[1, 0], [0.5, 1]], center [0.5, 0], temperature 0.5:
         // (t - c) / 0.5 = [[1, 0], [0, 2]] -> P_t = [[e/(1+e), 1/(1+e)], [1/(1+e^2), e^2/(1+e^2)]]
         //                                        = [[0.7311, 0.2689], [0.1192, 0.8808]].
@@ -192,7 +192,7 @@ mod tests {
 
     #[test]
     fn sharpening_and_centering_shape_the_teacher() {
-        let d = Device::default();
+        let d = Device::flex();
         let t = t2(&[0.2, 0.1], 1, 2, &d);
         let c = Tensor::<1>::zeros([2], &d);
         // A temperature of 0.04 turns a 0.1 gap into odds of e^2.5.
@@ -228,7 +228,7 @@ mod tests {
 
     #[test]
     fn only_the_student_gets_a_gradient() {
-        let d = Device::default().autodiff();
+        let d = Device::flex().autodiff();
         let s = t2(&[0.3, -0.2, 0.1, 0.4], 2, 2, &d).require_grad();
         let t = t2(&[0.5, 0.1, -0.3, 0.2], 2, 2, &d).require_grad();
         let loss = batch_loss(s.clone(), t.clone(), &[0.0, 0.0], &[0, 0], 0.1, 0.04, &d);

@@ -85,7 +85,7 @@ mod tests {
 
     #[test]
     fn clips_by_the_norm_of_all_gradients_together() {
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let m = Two {
             a: Param::from_tensor(Tensor::from_floats([0.0], &device)),
             b: Param::from_tensor(Tensor::from_floats([0.0], &device)),

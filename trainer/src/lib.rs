@@ -7,10 +7,12 @@
 pub mod byol;
 pub mod config;
 pub mod context;
+pub mod device;
 pub mod dino;
 pub mod evaluate;
 pub mod gae;
 pub mod grad;
+pub mod grid;
 pub mod nn;
 pub mod plot;
 pub mod ppo;
@@ -21,4 +23,5 @@ pub mod rollout;
 pub mod run;
 pub mod scanpath;
 pub mod shortcut;
+pub mod slurm;
 pub mod train;

@@ -217,7 +217,7 @@ mod tests {
 
     #[test]
     fn loss_matches_the_hand_computation() {
-        let device = Device::default();
+        let device = Device::flex();
         let coefs = PpoCoefs {
             norm_adv: false,
             ..PpoCoefs::default()
@@ -235,7 +235,7 @@ mod tests {
     #[test]
     fn masked_steps_do_not_count() {
         // Step 1 masked out: pg = -1.2, v_loss = 0.5 * 1.69, clip_frac 1.
-        let device = Device::default();
+        let device = Device::flex();
         let mut batch = hand_batch(&device);
         batch.mask = Some(Tensor::from_floats([1.0, 0.0], &device));
         let coefs = PpoCoefs {
@@ -250,7 +250,7 @@ mod tests {
     #[test]
     fn normalized_advantages_have_zero_mean_unit_std() {
         // [1, 2, 3]: mean 2, unbiased std 1 -> [-1, 0, 1].
-        let device = Device::default();
+        let device = Device::flex();
         let x = normalize(Tensor::from_floats([1.0, 2.0, 3.0], &device), &None);
         let v: Vec<f32> = x.into_data().try_into_vec().unwrap();
         for (a, b) in v.iter().zip([-1.0, 0.0, 1.0]) {
@@ -260,7 +260,7 @@ mod tests {
 
     #[test]
     fn a_few_adamw_steps_lower_the_loss_on_a_fixed_batch() {
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
         let (b, t) = (2, 4);
         let (mut agent, obs) = crate::nn::init::seeded(&device, 7, || {

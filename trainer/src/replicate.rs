@@ -12,6 +12,11 @@
 //!   context.png                  context quality (probe accuracy, NMI, prototypes in use)
 //! ```
 //!
+//! `grid.toml` in the folder describes the grid (variants, seeds, episodes, tasks, preset,
+//! overrides, device) for `--summarize DIR`, which collects a grid however it ran: here, or as
+//! the Slurm job array that `--emit slurm` writes ([`crate::slurm`]; the same run folders and
+//! the same `train` command lines).
+//!
 //! Resumable: a run folder with a `final_eval.json` is finished and skipped; one with a
 //! `config.toml` but no final evaluation was interrupted and goes on with `--resume`; any other
 //! is started. A folder whose saved config differs in any field from the one `train` resolves
@@ -21,6 +26,7 @@
 //! `RAYON_NUM_THREADS = max(1, cores / jobs)`, so that the jobs together use the cores once.
 
 use std::collections::BTreeMap;
+use std::ffi::OsString;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -62,9 +68,23 @@ pub struct ReplicateArgs {
     /// `variant:key=value` passes one to that variant's runs only.
     #[arg(long = "set", value_name = "[VARIANT:]KEY=VALUE")]
     pub set: Vec<String>,
+    /// Compute device of every run (`cawm-train train --device`): cpu or wgpu.
+    #[arg(long)]
+    pub device: Option<String>,
     /// Write the summary of the runs already in --out, start nothing.
     #[arg(long)]
     pub summary_only: bool,
+    /// Collect the grid in DIR, however it ran (here or on a cluster): the summary and figures
+    /// of the runs its `grid.toml` lists, starting nothing (without a grid.toml: the grid of
+    /// the other flags).
+    #[arg(long, value_name = "DIR")]
+    pub summarize: Option<PathBuf>,
+    /// The grid folder (the same as --out).
+    #[arg(value_name = "DIR")]
+    pub dir: Option<PathBuf>,
+    /// Writing the grid as a cluster job array instead of running it.
+    #[command(flatten)]
+    pub slurm: crate::slurm::SlurmArgs,
     /// The `cawm-train` executable to run (default: this one).
     #[arg(long, hide = true)]
     pub train_bin: Option<PathBuf>,
@@ -210,6 +230,7 @@ pub fn expected_config(
         out: spec.dir(&args.out),
         tasks: args.tasks.clone(),
         episodes: Some(args.episodes),
+        device: args.device.clone(),
         resume: false,
         config: None,
         set: overrides_for(&args.set, &spec.variant),
@@ -226,7 +247,8 @@ pub struct RunOutcome {
     pub variant: String,
     /// Seed.
     pub seed: u64,
-    /// `finished`, `skipped` (finished before), or `failed`.
+    /// `finished`, `skipped` (finished before this call; a summary only says `finished`), or
+    /// `failed`.
     pub status: String,
     /// Final success rate (finished runs).
     pub success_rate: Option<f64>,
@@ -278,6 +300,48 @@ struct Running {
     started: Instant,
 }
 
+/// The arguments of the `cawm-train` call that runs `spec` into its folder: `train --out DIR
+/// --quiet` and either `--resume` or the cell's flags. One definition for the local grid and
+/// the cluster's job array, so that both make the same runs.
+pub fn train_command(spec: &RunSpec, args: &ReplicateArgs, resume: bool) -> Vec<OsString> {
+    let mut a: Vec<OsString> = vec!["train".into(), "--out".into()];
+    a.push(spec.dir(&args.out).into_os_string());
+    a.push("--quiet".into());
+    let mut push = |k: &str, v: String| a.extend([k.into(), v.into()]);
+    if resume {
+        a.push("--resume".into());
+        return a;
+    }
+    push("--preset", args.preset.clone());
+    push("--variant", spec.variant.clone());
+    push("--seed", spec.seed.to_string());
+    push("--episodes", args.episodes.to_string());
+    if !args.tasks.is_empty() {
+        let t: Vec<String> = args.tasks.iter().map(u16::to_string).collect();
+        push("--tasks", t.join(","));
+    }
+    if let Some(d) = &args.device {
+        push("--device", d.clone());
+    }
+    for kv in overrides_for(&args.set, &spec.variant) {
+        push("--set", kv);
+    }
+    a
+}
+
+/// The cells of the grid, variant by variant in the order asked, seeds 0 .. N-1.
+pub fn specs(args: &ReplicateArgs) -> Vec<RunSpec> {
+    args.variants
+        .iter()
+        .flat_map(|v| {
+            (0..args.seeds).map(move |seed| RunSpec {
+                variant: v.clone(),
+                seed,
+            })
+        })
+        .collect()
+}
+
 fn spawn(
     bin: &Path,
     spec: &RunSpec,
@@ -285,25 +349,10 @@ fn spawn(
     resume: bool,
     threads: usize,
 ) -> Result<Child, String> {
-    let dir = spec.dir(&args.out);
     let log = std::fs::File::create(spec.log(&args.out)).map_err(|e| e.to_string())?;
     let err = log.try_clone().map_err(|e| e.to_string())?;
     let mut cmd = Command::new(bin);
-    cmd.arg("train").arg("--out").arg(&dir).arg("--quiet");
-    if resume {
-        cmd.arg("--resume");
-    } else {
-        cmd.args(["--preset", &args.preset, "--variant", &spec.variant]);
-        cmd.args(["--seed", &spec.seed.to_string()]);
-        cmd.args(["--episodes", &args.episodes.to_string()]);
-        if !args.tasks.is_empty() {
-            let t: Vec<String> = args.tasks.iter().map(u16::to_string).collect();
-            cmd.args(["--tasks", &t.join(",")]);
-        }
-        for kv in overrides_for(&args.set, &spec.variant) {
-            cmd.args(["--set", &kv]);
-        }
-    }
+    cmd.args(train_command(spec, args, resume));
     cmd.env("RAYON_NUM_THREADS", threads.to_string())
         .stdin(Stdio::null())
         .stdout(log)
@@ -326,6 +375,10 @@ fn read_final(dir: &Path) -> Option<FinalEval> {
 /// Run the grid (or only summarize it) and write the summary; progress lines go to `log`.
 /// Returns the outcome of every run.
 pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>, ReplicateError> {
+    if let Some(dir) = &args.summarize {
+        return run(&crate::grid::summary_args(dir, args)?, log);
+    }
+    let args = &crate::grid::with_dir(args)?;
     Preset::from_name(&args.preset).ok_or_else(|| {
         ReplicateError::Usage(format!(
             "--preset {}: expected tiny, small or paper",
@@ -356,6 +409,13 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
         path: runs_dir.clone(),
         source,
     })?;
+    if let Some(scheduler) = &args.slurm.emit {
+        crate::slurm::emit(args, scheduler, log)?;
+        return Ok(Vec::new());
+    }
+    if !args.summary_only {
+        crate::grid::Grid::of(args).write(&args.out)?;
+    }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = args.jobs.unwrap_or(cores).max(1);
     let threads = (cores / jobs).max(1);
@@ -364,16 +424,7 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
         None => std::env::current_exe()
             .map_err(|e| ReplicateError::Usage(format!("cannot find this executable: {e}")))?,
     };
-    let specs: Vec<RunSpec> = args
-        .variants
-        .iter()
-        .flat_map(|v| {
-            (0..args.seeds).map(move |seed| RunSpec {
-                variant: v.clone(),
-                seed,
-            })
-        })
-        .collect();
+    let specs = specs(args);
     let mut outcomes: BTreeMap<(usize, u64), RunOutcome> = BTreeMap::new();
     let order = |spec: &RunSpec| {
         (
@@ -398,7 +449,12 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
         let expected = expected_config(args, spec)?;
         match plan(spec, &args.out, &expected) {
             Plan::Skip => {
-                outcomes.insert(order(spec), finished(spec, &args.out, "skipped"));
+                let status = if args.summary_only {
+                    "finished"
+                } else {
+                    "skipped"
+                };
+                outcomes.insert(order(spec), finished(spec, &args.out, status));
             }
             Plan::Refuse(why) => {
                 outcomes.insert(order(spec), outcome("failed", Some(why)));
@@ -408,7 +464,10 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
             Plan::Resume | Plan::Fresh => {
                 outcomes.insert(
                     order(spec),
-                    outcome("failed", Some("not run (--summary-only)".into())),
+                    outcome(
+                        "failed",
+                        Some("not finished: no final_eval.json (summary only, nothing started)".into()),
+                    ),
                 );
             }
         }
@@ -944,7 +1003,11 @@ mod tests {
             out: out.to_path_buf(),
             preset: "tiny".into(),
             set: Vec::new(),
+            device: None,
             summary_only: false,
+            summarize: None,
+            dir: None,
+            slurm: Default::default(),
             train_bin: None,
         }
     }

@@ -300,8 +300,9 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
 
     // The whole run holds the device RNG: parameters keep drawing until their first use.
     let rng = DeviceRng::lock();
-    let device = Device::default().autodiff();
-    let plain = Device::default();
+    // The device of the config, never burn's default (crate::device says why).
+    let plain = crate::device::ComputeDevice::from_config(&cfg.device)?.device();
+    let device = plain.clone().autodiff();
     let mut learner = fresh_learner(&arch, cfg, &device, &rng);
     let mut p = Progress {
         episodes: 0,
@@ -555,6 +556,21 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
         fin.references.random_mean_steps,
         fin.references.optimal_mean_steps,
         p.wall_s
+    );
+    let memory = crate::device::memory_bytes(&plain).map_or(String::new(), |(reserved, used)| {
+        format!(
+            "; device memory {:.0} MiB reserved, {:.0} MiB in use",
+            reserved as f64 / 1048576.0,
+            used as f64 / 1048576.0
+        )
+    });
+    let _ = writeln!(
+        log,
+        "device {}: {} updates in {:.1} s, {:.3} s per update (rollouts and evaluations included){memory}",
+        cfg.device,
+        p.updates,
+        p.wall_s,
+        p.wall_s / p.updates.max(1) as f64
     );
     Ok(Some(fin))
 }
@@ -1189,7 +1205,7 @@ pub fn load_agent(
         },
     };
     let rng = DeviceRng::lock();
-    let (learner, _) = load_checkpoint(&path, &payload, &arch, &cfg, &Device::default(), &rng)?;
+    let (learner, _) = load_checkpoint(&path, &payload, &arch, &cfg, &Device::flex(), &rng)?;
     let context = learner.context.inference(&cfg);
     Ok((cfg, arch, learner.agent, context))
 }
@@ -1217,6 +1233,10 @@ pub struct TrainArgs {
     /// Training episodes of the whole run.
     #[arg(long)]
     pub episodes: Option<u64>,
+    /// Compute device: cpu (burn-flex) or wgpu (a GPU through Vulkan, Metal or DX12; a build
+    /// with `--features wgpu`). Default cpu; saved in config.toml as `device`.
+    #[arg(long)]
+    pub device: Option<String>,
     /// Continue the run in --out from its latest checkpoint (with its config.toml).
     #[arg(long)]
     pub resume: bool,
@@ -1243,9 +1263,10 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig, TrainError> {
             || !args.tasks.is_empty()
             || args.episodes.is_some()
             || args.seed.is_some()
+            || args.device.is_some()
         {
             return Err(TrainError::Usage(
-                "--resume continues with the run's config.toml; do not pass --config, --set, --tasks, --episodes or --seed".into(),
+                "--resume continues with the run's config.toml; do not pass --config, --set, --tasks, --episodes, --seed or --device".into(),
             ));
         }
         let path = args.out.join("config.toml");
@@ -1288,6 +1309,9 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig, TrainError> {
     }
     if let Some(n) = args.episodes {
         table.insert("total_episodes".into(), toml::Value::Integer(n as i64));
+    }
+    if let Some(d) = &args.device {
+        table.insert("device".into(), toml::Value::String(d.clone()));
     }
     for kv in &args.set {
         let (k, v) = kv
@@ -1481,7 +1505,7 @@ mod tests {
         let opts = tiny(d.path().join("r"));
         let cfg = &opts.config;
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let rng = DeviceRng::lock();
         let mut l = fresh_learner(&arch, cfg, &device, &rng);
         // Move the weights away from their initialization with one optimizer step (`rng` is
@@ -1587,6 +1611,7 @@ mod tests {
             out: d.path().join("x"),
             tasks: vec![3],
             episodes: Some(16),
+            device: None,
             resume: false,
             config: None,
             set: set.iter().map(|s| s.to_string()).collect(),

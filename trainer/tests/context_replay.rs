@@ -24,7 +24,7 @@ fn every_context_variant_replays_the_rollout_exactly() {
     for variant in [Variant::Cawm, Variant::Noise, Variant::Oracle] {
         let arch = ModelArch::new(Preset::Tiny, variant);
         let cfg = TrainConfig::new(Preset::Tiny, variant);
-        let device = Device::default();
+        let device = Device::flex();
         let rng = cawm_trainer::nn::init::DeviceRng::lock();
         let mut learner = fresh_learner(&arch, &cfg, &device, &rng);
         let agent = learner.agent.valid();

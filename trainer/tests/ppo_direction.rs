@@ -24,7 +24,7 @@ fn first_conv(agent: &Agent) -> Vec<f32> {
 #[test]
 fn ppo_steps_raise_the_favoured_action_per_observation_and_train_the_encoder() {
     let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
-    let device = Device::default().autodiff();
+    let device = Device::flex().autodiff();
     let mut agent = cawm_trainer::nn::init::seeded(&device, 3, || {
         cawm_trainer::nn::init::materialize(init_agent(&arch, &device))
     });

@@ -21,7 +21,7 @@ fn training_forward_reproduces_rollout_logprobs_and_values() {
     let set = TaskSet::load(&manifest).unwrap();
     let tasks = set.tasks();
     let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
-    let device = Device::default();
+    let device = Device::flex();
     let agent = cawm_trainer::nn::init::seeded(&device, 7, || {
         cawm_trainer::nn::init::materialize(init_agent(&arch, &device))
     })

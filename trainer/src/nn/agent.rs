@@ -171,7 +171,7 @@ mod tests {
 
     #[test]
     fn every_tiny_module_has_the_documented_shapes() {
-        let device = Device::default();
+        let device = Device::flex();
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
         let agent = crate::nn::init::module(|| init_agent(&arch, &device));
         let (b, t) = (2, 3);
@@ -197,7 +197,7 @@ mod tests {
 
     #[test]
     fn a_context_variant_takes_the_context_input() {
-        let device = Device::default();
+        let device = Device::flex();
         let arch = ModelArch::new(Preset::Tiny, Variant::Noise);
         let agent = crate::nn::init::module(|| init_agent(&arch, &device));
         assert_eq!(agent.lstm.w_ih.val().dims(), [32 + 16 + 32, 4 * 32]);
@@ -217,7 +217,7 @@ mod tests {
 
     #[test]
     fn resnet18_pools_84x84_to_512() {
-        let device = Device::default();
+        let device = Device::flex();
         let net = crate::nn::init::module(|| ResNet18Config::new().init(&device));
         assert_eq!(
             net.layers.iter().map(Vec::len).collect::<Vec<_>>(),
@@ -233,7 +233,7 @@ mod tests {
     #[test]
     fn module_parameter_counts_match_the_core() {
         // burn keeps the same numbers of weights as the file layout (no BatchNorm in conv presets).
-        let device = Device::default();
+        let device = Device::flex();
         for preset in [Preset::Tiny, Preset::Small] {
             let arch = ModelArch::new(preset, Variant::Byol);
             let agent = crate::nn::init::module(|| init_agent(&arch, &device));
@@ -250,7 +250,7 @@ mod tests {
 
     #[test]
     fn the_world_model_loss_trains_with_an_ema_target() {
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
         let (mut agent, target) = crate::nn::init::seeded(&device, 3, || {
             let agent = crate::nn::init::materialize(init_agent(&arch, &device));

@@ -281,7 +281,7 @@ mod tests {
 
     #[test]
     fn tiny_and_small_nets_have_the_documented_shapes() {
-        let device = Device::default();
+        let device = Device::flex();
         for preset in [Preset::Tiny, Preset::Small] {
             let arch = ContextArch::new(preset);
             let net = crate::nn::init::module(|| {
@@ -302,7 +302,7 @@ mod tests {
 
     #[test]
     fn the_paper_net_pools_resnet18_to_512_and_projects_512_1024_1024() {
-        let device = Device::default();
+        let device = Device::flex();
         let arch = ContextArch::new(Preset::Paper);
         let net = crate::nn::init::module(|| DinoNetConfig::new().init(&arch, &device));
         assert_eq!(net.projector.fc0.weight.val().dims(), [512, 1024]);
@@ -316,7 +316,7 @@ mod tests {
 
     #[test]
     fn context_of_is_a_parameter_free_layer_norm() {
-        let device = Device::default();
+        let device = Device::flex();
         let x = Tensor::<2>::from_data(
             TensorData::new(vec![1.0f32, 2.0, 3.0, 4.0], [1, 4]),
             &device,

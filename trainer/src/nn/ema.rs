@@ -98,7 +98,7 @@ mod tests {
 
     #[test]
     fn target_gets_no_gradient_and_follows_the_ema() {
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let online = crate::nn::init::module(|| LinearConfig::new(3, 2).init(&device));
         let target =
             crate::nn::init::module(|| ema_copy(LinearConfig::new(3, 2).init(&device), &online));

@@ -148,7 +148,7 @@ mod tests {
 
     #[test]
     fn the_dense_actor_gives_the_factored_logits() {
-        let device = Device::default();
+        let device = Device::flex();
         let heads = crate::nn::init::module(|| PolicyHeadsConfig::new(6).init(&device));
         let b = crate::nn::init::drawing(|| {
             Tensor::<2>::random([3, 6], Distribution::Default, &device)

@@ -115,7 +115,7 @@ mod tests {
 
     #[test]
     fn materialized_modules_draw_inside_the_section() {
-        let device = Device::default();
+        let device = Device::flex();
         let weights = |seed| {
             let lin = seeded(&device, seed, || {
                 materialize(LinearConfig::new(4, 3).init(&device))
@@ -137,7 +137,7 @@ mod tests {
 
     #[test]
     fn parallel_seeded_sections_give_the_single_threaded_numbers() {
-        let device = Device::default();
+        let device = Device::flex();
         let want = [draw(&device, 0), draw(&device, 1)];
         std::thread::scope(|s| {
             let handles: Vec<_> = (0..4u64)

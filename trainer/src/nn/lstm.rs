@@ -214,7 +214,7 @@ mod tests {
 
     #[test]
     fn shapes_follow_the_docs() {
-        let device = Device::default();
+        let device = Device::flex();
         let cell = lstm(&device);
         let x = crate::nn::init::drawing(|| {
             Tensor::<3>::random([2, 5, 3], Distribution::Default, &device)
@@ -228,7 +228,7 @@ mod tests {
     #[test]
     fn one_step_matches_the_equations() {
         // d_input 1, d_hidden 1: gates = x * w + h * u + b, computed by hand.
-        let device = Device::default();
+        let device = Device::flex();
         let cell = FusedLstm {
             w_ih: Param::from_data(TensorData::from([[0.5f32, -0.5, 1.0, 2.0]]), &device),
             w_hh: Param::from_data(TensorData::from([[0.1f32, 0.2, 0.3, 0.4]]), &device),
@@ -252,7 +252,7 @@ mod tests {
 
     #[test]
     fn episode_start_resets_the_state_before_the_step() {
-        let device = Device::default();
+        let device = Device::flex();
         let cell = lstm(&device);
         let x = crate::nn::init::drawing(|| {
             Tensor::<3>::random([2, 6, 3], Distribution::Default, &device)
@@ -291,7 +291,7 @@ mod tests {
 
     #[test]
     fn a_start_at_step_zero_ignores_the_given_state() {
-        let device = Device::default();
+        let device = Device::flex();
         let cell = lstm(&device);
         let x = crate::nn::init::drawing(|| {
             Tensor::<3>::random([1, 2, 3], Distribution::Default, &device)

@@ -5,7 +5,7 @@
 //! `forward(x, episode_start, Option<State>) -> (y, State)`.
 //!
 //! burn 0.22 has no backend type parameter: tensors are `Tensor<D>` / `Tensor<D, Int>`, the
-//! backend is a cargo feature and a `Device` chosen at run time; `Device::default().autodiff()`
+//! backend is a cargo feature and a `Device` chosen at run time; `Device::flex().autodiff()`
 //! records gradients, a plain `Device` does not.
 
 pub mod action_embed;
