@@ -25,12 +25,12 @@ CAWM_TRAIN="$(realpath "$CAWM_TRAIN")"
 export CAWM_TRAIN
 
 source scripts/slurm-local.sh
+export SLURM_CONF="$CAWM_SLURM_DIR/slurm.conf"
 started_here=0
 if ! sinfo >/dev/null 2>&1; then
     slurm_local_start
     started_here=1
 fi
-export SLURM_CONF="$CAWM_SLURM_DIR/slurm.conf"
 work="$(mktemp -d /tmp/cawm-slurm-grid.XXXXXX)"
 cleanup() {
     [ "$started_here" = 1 ] && slurm_local_stop
