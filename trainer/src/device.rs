@@ -116,7 +116,10 @@ mod tests {
             assert_eq!(ComputeDevice::from_name(d.name()), Some(d));
         }
         let err = ComputeDevice::from_config("cuda").unwrap_err().to_string();
-        assert!(err.contains("device = cuda") && err.contains("cpu or wgpu"), "{err}");
+        assert!(
+            err.contains("device = cuda") && err.contains("cpu or wgpu"),
+            "{err}"
+        );
         assert_eq!(ComputeDevice::from_config("cpu"), Ok(ComputeDevice::Cpu));
         let wgpu = ComputeDevice::from_config("wgpu");
         if cfg!(feature = "wgpu") {

@@ -466,7 +466,10 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
                     order(spec),
                     outcome(
                         "failed",
-                        Some("not finished: no final_eval.json (summary only, nothing started)".into()),
+                        Some(
+                            "not finished: no final_eval.json (summary only, nothing started)"
+                                .into(),
+                        ),
                     ),
                 );
             }

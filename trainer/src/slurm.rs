@@ -177,7 +177,9 @@ pub fn script(args: &ReplicateArgs, bin: &Path) -> Result<String, ReplicateError
          #   collect:  cawm-train replicate --summarize {out}\n"
     ));
     t.push_str(&format!("#SBATCH --job-name=cawm-{name}\n"));
-    let throttle = args.jobs.map_or(String::new(), |j| format!("%{}", j.max(1)));
+    let throttle = args
+        .jobs
+        .map_or(String::new(), |j| format!("%{}", j.max(1)));
     t.push_str(&format!(
         "#SBATCH --array=0-{}{throttle}\n",
         cells.len().saturating_sub(1)
