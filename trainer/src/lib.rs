@@ -7,10 +7,12 @@
 pub mod byol;
 pub mod config;
 pub mod context;
+pub mod device;
 pub mod dino;
 pub mod evaluate;
 pub mod gae;
 pub mod grad;
+pub mod grid;
 pub mod nn;
 pub mod plot;
 pub mod ppo;
@@ -20,4 +22,5 @@ pub mod rollout;
 pub mod run;
 pub mod shortcut;
 pub mod shortcut_replay;
+pub mod slurm;
 pub mod train;
