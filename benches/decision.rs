@@ -10,11 +10,12 @@
 //! LSTM state carried over, logits and value read back), then the argmax.
 //!
 //! ```sh
-//! RUSTFLAGS="-C target-cpu=native" CARGO_TARGET_DIR=target/native cargo bench --bench decision
+//! cargo bench --bench decision
 //! ```
 //!
-//! Without the flags an x86_64 build runs the core's portable kernels (`cawm_core::KERNEL_PATH`
-//! is printed). Besides criterion's estimate of the mean, each case times `DECISIONS` (default
+//! The core runs the best kernels of the CPU it runs on (`cawm_core::kernel_path()`, printed;
+//! `CAWM_KERNEL_PATH=portable|avx2|avx512|avx512vnni` picks another the CPU has), so no
+//! `-C target-cpu` is needed. Besides criterion's estimate of the mean, each case times `DECISIONS` (default
 //! 3000; burn a tenth of that) individual decisions after a warm-up and prints p50 / p99 / max,
 //! the fraction of one core's f32 arithmetic limit (`cawm::latency::PEAK_F32_FLOPS`) that the
 //! median reaches (for q8 also of the int8 (VNNI) limit, taken as four times the f32 one), and
@@ -225,7 +226,7 @@ fn print_table(table: &[Row], runs: usize) {
     println!(
         "\ndecision latency, core kernel path `{}`, one thread, batch 1 ({} timed decisions each, \
          burn {}; paper {} times fewer)",
-        cawm_core::KERNEL_PATH,
+        cawm_core::kernel_path(),
         runs,
         (runs / 10).max(1),
         PAPER_FEWER

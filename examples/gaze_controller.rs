@@ -163,7 +163,7 @@ fn run(opts: &Options) -> Result<(), String> {
         arch.preset,
         arch.variant,
         precision.name(),
-        cawm_core::KERNEL_PATH,
+        cawm_core::kernel_path(),
         tasks.len(),
         opts.episodes,
         opts.rate_hz

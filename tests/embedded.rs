@@ -1,9 +1,9 @@
 //! The embedded example's weights and glimpse on the host, against what its two firmware
 //! images printed on an emulated Cortex-M4F (QEMU `netduinoplus2`, `embedded/README.md`):
 //!
-//! - `cawm-embedded-gaze` (`byol`, f16): the same five actions on every kernel path, and on
-//!   the portable path the very same logit bits, so the portable arithmetic is identical
-//!   across targets;
+//! - `cawm-embedded-gaze` (`byol`, f16): the same five actions on every kernel path this CPU
+//!   has (each run in turn), and on the portable path the very same logit bits, so the portable
+//!   arithmetic is identical across targets;
 //! - `cawm-embedded-context` (`cawm`, q8): the same context inferred from the first glimpse,
 //!   and the same five actions and integer logits on every kernel path (q8 is bit-exact on
 //!   every platform).
@@ -12,6 +12,7 @@ use cawm_core::agent::{Agent, workspace_len, workspace_len_for};
 use cawm_core::env::{OBS_LEN, OBS_SIZE};
 use cawm_core::model::{ModelArch, Preset, Variant};
 use cawm_core::weights::{Precision, Weights};
+use cawm_core::{KernelPath, with_kernel_path};
 
 /// What `cawm-embedded-gaze` printed under QEMU (semihosting), 2026-12-13: actions, and
 /// FNV-1a of the logits' little-endian bits.
@@ -51,8 +52,22 @@ fn read(path: &str) -> Vec<u8> {
     std::fs::read(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(path)).unwrap()
 }
 
+/// Run `f` on every kernel path this CPU has (this thread only), saying which were skipped.
+fn on_every_path(what: &str, f: impl Fn(KernelPath)) {
+    for p in KernelPath::ALL {
+        match with_kernel_path(p, || f(p)) {
+            Ok(()) => eprintln!("{what}: kernel path `{p}` checked"),
+            Err(e) => eprintln!("{what}: kernel path `{p}` SKIPPED: {e}"),
+        }
+    }
+}
+
 #[test]
 fn embedded_weights_decide_as_on_the_cortex_m4() {
+    on_every_path("embedded f16", f16_decides_as_on_the_cortex_m4);
+}
+
+fn f16_decides_as_on_the_cortex_m4(path: KernelPath) {
     let file = read("embedded/weights/tiny-f16.safetensors");
     let arch = ModelArch::new(Preset::Tiny, Variant::Byol);
     let weights = Weights::from_bytes_for(&file, &arch).unwrap();
@@ -66,9 +81,8 @@ fn embedded_weights_decide_as_on_the_cortex_m4() {
         actions.push(agent.decide(&obs).unwrap().index());
         hashes.push(fnv1a(agent.logits().iter().map(|v| v.to_bits())));
     }
-    let path = cawm_core::KERNEL_PATH;
     assert_eq!(actions, CORTEX_M4_ACTIONS, "kernel path {path}");
-    if path == "portable" {
+    if path == KernelPath::Portable {
         assert_eq!(
             hashes, CORTEX_M4_LOGITS_FNV,
             "logit bits differ from the Cortex-M4F's"
@@ -80,6 +94,10 @@ fn embedded_weights_decide_as_on_the_cortex_m4() {
 
 #[test]
 fn embedded_cawm_q8_infers_the_context_and_decides_as_on_the_cortex_m4() {
+    on_every_path("embedded q8", q8_decides_as_on_the_cortex_m4);
+}
+
+fn q8_decides_as_on_the_cortex_m4(path: KernelPath) {
     // The file `embedded/src/bin/cawm-embedded-context.rs` includes.
     let file = read("core/tests/golden/tiny-cawm-q8.safetensors");
     let arch = ModelArch::new(Preset::Tiny, Variant::Cawm);
@@ -91,7 +109,6 @@ fn embedded_cawm_q8_infers_the_context_and_decides_as_on_the_cortex_m4() {
     let obs = glimpse();
     agent.begin_episode(&obs).unwrap();
     let context = agent.context_q8().unwrap();
-    let path = cawm_core::KERNEL_PATH;
     assert_eq!(
         fnv1a(context.iter().map(|&v| u32::from(v as u8))),
         CORTEX_M4_CONTEXT_Q8_FNV,

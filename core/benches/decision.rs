@@ -24,7 +24,7 @@ fn main() {
         .unwrap_or(3000);
     println!(
         "kernel path {}; preset precision     p50 us     p99 us     max us   (n = {runs})",
-        cawm_core::KERNEL_PATH
+        cawm_core::kernel_path()
     );
     for preset in Preset::ALL {
         let arch = ModelArch::new(preset, Variant::Byol);

@@ -35,7 +35,11 @@ pub mod agent;
 pub mod env;
 pub mod model;
 pub(crate) mod nn;
-pub use nn::kernel::KERNEL_PATH;
+#[cfg(feature = "std")]
+pub use nn::kernel_path::with_kernel_path;
+pub use nn::kernel_path::{
+    KernelPath, KernelPathUnavailable, best_kernel_path, kernel_path, set_kernel_path,
+};
 pub mod rng;
 pub mod weights;
 

@@ -3,7 +3,8 @@
 //! the stored observations must give the stored actions, and logits that are bit-identical
 //! from run to run (whatever the workspace held before) and, against the stored ones,
 //! bit-identical for `q8` and within 1e-5 of the logits' scale for `f32` / `f16` (whose
-//! summation order may differ between kernels and platforms).
+//! summation order may differ between kernels and platforms). Checked on every kernel path the
+//! CPU has, one after another (`with_kernel_path`).
 //!
 //! Regenerate (after a change of the weight format or of the tiny preset):
 //!
@@ -36,6 +37,7 @@ use cawm_core::env::{NUM_ACTIONS, OBS_LEN, Observation};
 use cawm_core::model::Variant;
 use cawm_core::rng::Rng;
 use cawm_core::weights::{Precision, Unsupported, Weights, WeightsError};
+use cawm_core::{KernelPath, with_kernel_path};
 
 /// `cawm_export::golden::GOLDEN_NOISE_SEED` (the core's tests do not depend on the exporter).
 const GOLDEN_NOISE_SEED: u64 = 2026;
@@ -85,6 +87,16 @@ fn f32s(bytes: &[u8]) -> Vec<f32> {
 }
 
 #[test]
+fn golden_vectors_are_reproduced_on_every_kernel_path() {
+    for p in KernelPath::ALL {
+        match with_kernel_path(p, golden_vectors_are_reproduced) {
+            Ok(()) => eprintln!("golden vectors: kernel path `{p}` checked"),
+            Err(e) => eprintln!("golden vectors: kernel path `{p}` SKIPPED: {e}"),
+        }
+    }
+}
+
+/// Every golden set on the kernel path this thread runs.
 fn golden_vectors_are_reproduced() {
     let mut files: Vec<PathBuf> = std::fs::read_dir(golden_dir())
         .expect("core/tests/golden holds the golden vectors")

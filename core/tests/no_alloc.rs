@@ -12,6 +12,7 @@ use cawm_core::env::{Cell, OBS_LEN, Scene};
 use cawm_core::model::{ModelArch, Preset, Variant};
 use cawm_core::rng::Rng;
 use cawm_core::weights::{Precision, Weights};
+use cawm_core::{KernelPath, kernel_path, with_kernel_path};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell as StdCell;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -83,15 +84,36 @@ fn cases() -> Vec<(ModelArch, Precision, Vec<u8>)> {
     out
 }
 
+/// Run `f` on every kernel path this CPU has (this thread only). The process's path is chosen
+/// first: that happens once, at the first layer, and reads `CAWM_KERNEL_PATH` (a `String`).
+fn on_every_path(what: &str, f: impl Fn(KernelPath)) {
+    eprintln!("{what}: process kernel path `{}`", kernel_path());
+    for p in KernelPath::ALL {
+        match with_kernel_path(p, || f(p)) {
+            Ok(()) => eprintln!("{what}: kernel path `{p}` checked"),
+            Err(e) => eprintln!("{what}: kernel path `{p}` SKIPPED: {e}"),
+        }
+    }
+}
+
 #[test]
 fn loading_and_every_kind_of_decision_allocate_nothing() {
+    on_every_path("no_alloc", every_kind_of_decision_allocates_nothing);
+}
+
+fn every_kind_of_decision_allocates_nothing(path: KernelPath) {
     let (_, n) = counted(|| std::hint::black_box(Vec::<u8>::with_capacity(8)));
     assert_eq!(n, 1, "the counter sees an allocation");
     let scene_px = common::test_scene(1);
     let scene = Scene::new(&scene_px).unwrap();
     let obs = [90u8; OBS_LEN];
     for (arch, precision, file) in cases() {
-        let case = format!("{} {} {}", arch.preset, arch.variant, precision.name());
+        let case = format!(
+            "{} {} {} on {path}",
+            arch.preset,
+            arch.variant,
+            precision.name()
+        );
         let mut ws = vec![0.0f32; workspace_len_for(&arch, precision)];
         let (weights, n) = counted(|| Weights::from_bytes(&file).unwrap());
         assert_eq!(n, 0, "{case}: allocations while loading");
@@ -136,6 +158,10 @@ fn loading_and_every_kind_of_decision_allocate_nothing() {
 
 #[test]
 fn paper_resnet18_decisions_allocate_nothing() {
+    on_every_path("no_alloc paper", paper_decisions_allocate_nothing);
+}
+
+fn paper_decisions_allocate_nothing(_path: KernelPath) {
     // ResNet-18 is ~0.6 GFLOP a decision: an episode start and two decisions per precision.
     let scene_px = common::test_scene(1);
     let scene = Scene::new(&scene_px).unwrap();

@@ -103,6 +103,8 @@ pub struct PrecisionReport {
     pub core_decision_us_p99: f64,
     /// Largest of the same.
     pub core_decision_us_max: f64,
+    /// The core's kernel path that ran them (`cawm_core::kernel_path`: `avx2`, `portable`, ...).
+    pub core_kernel_path: String,
     /// Per task.
     pub per_task: Vec<TaskFigures>,
     /// The bar this precision is held to.
@@ -212,6 +214,7 @@ pub fn verify(
             core_decision_us_p50: percentile(&micros, 0.5),
             core_decision_us_p99: percentile(&micros, 0.99),
             core_decision_us_max: micros.last().copied().unwrap_or(0.0),
+            core_kernel_path: cawm_core::kernel_path().to_string(),
             per_task: rec
                 .report
                 .per_task
@@ -380,14 +383,16 @@ pub fn format_table(reports: &[PrecisionReport]) -> String {
         return s;
     };
     s.push_str(&format!(
-        "verify {} ({} / {}): {} tasks x {} starts = {} episodes, {} burn decisions (argmax)\n",
+        "verify {} ({} / {}): {} tasks x {} starts = {} episodes, {} burn decisions (argmax); \
+         core kernel path `{}`\n",
         first.source,
         first.preset,
         first.variant,
         first.tasks,
         first.starts_per_task,
         first.episodes,
-        first.steps
+        first.steps,
+        first.core_kernel_path
     ));
     s.push_str(&format!(
         "{:<9} {:>11} {:>11} {:>10} {:>9} {:>8} {:>9} {:>8} {:>15}  bar\n",

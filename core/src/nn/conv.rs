@@ -4,14 +4,14 @@
 //! For each output row the patches of all its positions are gathered into the workspace
 //! (`[out_side, in * k * k]`, each patch in the weight's `[in, kh, kw]` order), then the row is
 //! computed in register tiles of `CONV_MR` output channels x `CONV_NR` positions (a GEMM of the
-//! weights `[out, in * k * k]` with the patches, see `nn::kernel`): each weight load serves
-//! `CONV_NR` patches and each patch load `CONV_MR` channels. The first layer reads its patches
+//! weights `[out, in * k * k]` with the patches, see `nn::kernel`; `CONV_NR` per path): each
+//! weight load serves `CONV_NR` patches and each patch load `CONV_MR` channels. The first layer reads its patches
 //! straight from the `u8` HWC image (scaled by 1/255 as `env::hwc_to_chw_f32` does), so the
 //! observation is never converted as a whole, and a scene can be read in place of its glimpse.
 
 use super::activation::relu;
 use super::elem::Elem;
-use super::kernel::{CONV_MR, CONV_NR, dot_tile};
+use super::kernel::{CONV_MR, Kernels, multiversion};
 use super::with_elem;
 use crate::model::ConvLayer;
 use crate::weights::Tensor;
@@ -61,7 +61,9 @@ fn valid_range(start: isize, k: usize, lo: isize, hi: isize) -> (usize, usize) {
     (a, b)
 }
 
-/// Write the patches of output row `oy` into `patches` (`[out_side, in * k * k]`).
+/// Write the patches of output row `oy` into `patches` (`[out_side, in * k * k]`). Inlined
+/// into each path's copy of the layer, so that its copies vectorize with that path's registers.
+#[inline(always)]
 fn fill_patches(
     layer: &ConvLayer,
     input: &Input<'_>,
@@ -180,6 +182,7 @@ fn chw_interior<const K: usize>(
 }
 
 /// [`chw_interior`] for any kernel side.
+#[inline(always)]
 fn chw_interior_any(
     patch: &mut [f32],
     data: &[f32],
@@ -223,6 +226,7 @@ fn rgb_interior<const K: usize>(
 }
 
 /// [`rgb_interior`] for any kernel side.
+#[inline(always)]
 fn rgb_interior_any(patch: &mut [f32], pixels: &[u8], width: usize, k: usize, y: usize, x: usize) {
     for ky in 0..k {
         let at = ((y + ky) * width + x) * 3;
@@ -262,20 +266,24 @@ pub(crate) fn conv2d_relu(
     conv2d(layer, input, w, b, Epilogue::Relu, patches, out)
 }
 
-/// `out = epilogue(conv(input, w) + b)`, as [`conv2d_relu`] with any [`Epilogue`].
-pub(crate) fn conv2d(
-    layer: &ConvLayer,
-    input: &Input<'_>,
-    w: Tensor<'_>,
-    b: Tensor<'_>,
-    epilogue: Epilogue<'_>,
-    patches: &mut [f32],
-    out: &mut [f32],
-) {
-    with_elem!(w.dtype(), E => conv_e::<E>(layer, input, w.bytes(), b.bytes(), epilogue, patches, out))
+multiversion! { K =>
+    /// `out = epilogue(conv(input, w) + b)`, as [`conv2d_relu`] with any [`Epilogue`].
+    pub(crate) fn conv2d(
+        layer: &ConvLayer,
+        input: &Input<'_>,
+        w: Tensor<'_>,
+        b: Tensor<'_>,
+        epilogue: Epilogue<'_>,
+        patches: &mut [f32],
+        out: &mut [f32],
+    ) {
+        let (wb, bb) = (w.bytes(), b.bytes());
+        with_elem!(w.dtype(), E => conv_e::<E, K>(layer, input, wb, bb, epilogue, patches, out))
+    }
 }
 
-fn conv_e<E: Elem>(
+#[inline(always)]
+fn conv_e<E: Elem, K: Kernels>(
     layer: &ConvLayer,
     input: &Input<'_>,
     w: &[u8],
@@ -311,11 +319,11 @@ fn conv_e<E: Elem>(
         oy += rows_per_pass;
         let mut o = 0;
         while o + CONV_MR <= oc {
-            rows.run::<E, CONV_MR>(o, out);
+            rows.run::<E, K, CONV_MR>(o, out);
             o += CONV_MR;
         }
         while o < oc {
-            rows.run::<E, 1>(o, out);
+            rows.run::<E, K, 1>(o, out);
             o += 1;
         }
     }
@@ -335,31 +343,28 @@ struct Rows<'a> {
 }
 
 impl Rows<'_> {
-    /// Output channels `o0..o0 + MR` at every position of the rows, `CONV_NR` positions per
+    /// Output channels `o0..o0 + MR` at every position of the rows, `K::CONV_NR` positions per
     /// tile (then one smaller tile for the rest).
     #[inline(always)]
-    fn run<E: Elem, const MR: usize>(&self, o0: usize, out: &mut [f32]) {
+    fn run<E: Elem, K: Kernels, const MR: usize>(&self, o0: usize, out: &mut [f32]) {
         let row = self.kk * E::SIZE;
         let w: [&[u8]; MR] = core::array::from_fn(|m| &self.w[(o0 + m) * row..(o0 + m + 1) * row]);
         let bias: [f32; MR] = core::array::from_fn(|m| E::load(&self.b[(o0 + m) * E::SIZE..]));
         let mut ox = 0;
         while ox < self.positions {
             let left = self.positions - ox;
-            ox += if left >= CONV_NR {
-                self.put::<E, MR, CONV_NR>(w, bias, o0, ox, out)
-            } else {
-                match left {
-                    1 => self.put::<E, MR, 1>(w, bias, o0, ox, out),
-                    2 => self.put::<E, MR, 2>(w, bias, o0, ox, out),
-                    _ => self.put::<E, MR, 3>(w, bias, o0, ox, out),
-                }
+            ox += match left.min(K::CONV_NR) {
+                1 => self.put::<E, K, MR, 1>(w, bias, o0, ox, out),
+                2 => self.put::<E, K, MR, 2>(w, bias, o0, ox, out),
+                3 => self.put::<E, K, MR, 3>(w, bias, o0, ox, out),
+                _ => self.put::<E, K, MR, 4>(w, bias, o0, ox, out),
             };
         }
     }
 
     /// One `MR x NR` tile at positions `ox..ox + NR`: bias, epilogue, stored; returns `NR`.
     #[inline(always)]
-    fn put<E: Elem, const MR: usize, const NR: usize>(
+    fn put<E: Elem, K: Kernels, const MR: usize, const NR: usize>(
         &self,
         w: [&[u8]; MR],
         bias: [f32; MR],
@@ -370,7 +375,7 @@ impl Rows<'_> {
         let kk = self.kk;
         let xs: [&[f32]; NR] =
             core::array::from_fn(|n| &self.patches[(ox + n) * kk..(ox + n + 1) * kk]);
-        let r = dot_tile::<E, 8, MR, NR>(w, xs);
+        let r = K::dot_tile::<E, 8, MR, NR>(w, xs);
         for m in 0..MR {
             let at = (o0 + m) * self.plane + self.first + ox;
             let out = &mut out[at..at + NR];
@@ -477,6 +482,10 @@ mod tests {
 
     #[test]
     fn conv_matches_the_reference_with_padding_and_from_a_scene_window() {
+        crate::nn::kernel::for_each_path("f32 conv", |_| conv_matches_the_reference());
+    }
+
+    fn conv_matches_the_reference() {
         let mut rng = Rng::seed(11);
         let layer = ConvLayer {
             in_channels: 3,

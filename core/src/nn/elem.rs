@@ -8,8 +8,7 @@ pub(crate) trait Elem {
     fn load(b: &[u8]) -> f32;
     /// `L` consecutive elements from `b` (`b` holds `L * SIZE` bytes), written so that the
     /// compiler turns it into vector loads (and, for `F16`, vector conversion). Used by the
-    /// portable kernel only (dead code in SIMD builds outside the tests).
-    #[allow(dead_code)]
+    /// portable kernel only.
     fn load_block<const L: usize>(b: &[u8]) -> [f32; L];
 }
 

@@ -1,15 +1,16 @@
-//! The one inner kernel of every f32 / f16 layer: a register tile of dot products, chosen at
-//! compile time among the explicit SIMD kernels and the portable one.
+//! The one inner kernel of every f32 / f16 layer, a register tile of dot products, once per
+//! kernel path ([`Kernels`]), and [`multiversion!`](crate::nn::kernel::multiversion), which
+//! compiles a layer once per path and runs the one [`kernel_path`] picks at run time.
 //!
-//! | path | chosen when (compile time) | lanes | tile (conv) | reduction |
-//! |------|----------------------------|------:|-------------|-----------|
-//! | `avx512` | `target_feature = "avx512f"` (x86_64) | 16 | 4 x 4 | FMA, then a fixed tree (16 at once) |
-//! | `avx2` | `avx2`, `fma` and `f16c`, no `avx512f` (x86_64) | 8 | 4 x 2 | FMA, then a fixed tree |
-//! | `portable` | anything else (Cortex-M, plain x86_64 builds) | 8 / 16 | 4 x 4 | mul + add, pairwise |
+//! | path | lanes | tile (conv) | reduction |
+//! |------|------:|-------------|-----------|
+//! | `avx512`, `avx512vnni` | 16 | 4 x 4 | FMA, then a fixed tree (16 at once) |
+//! | `avx2` | 8 | 4 x 2 | FMA, then a fixed tree |
+//! | `portable` | 8 / 16 | 4 x 4 | mul + add, pairwise |
 //!
-//! Build with `RUSTFLAGS="-C target-cpu=native"` (or `-C target-feature=+avx2,+fma,+f16c`) to get
-//! a SIMD path on x86_64; a plain build stays portable. [`KERNEL_PATH`] says which one a build
-//! runs.
+//! A plain build runs the best path of the CPU it runs on (`nn::kernel_path`); no
+//! `-C target-cpu` is needed. Each SIMD layer is a `#[target_feature]` copy of the same generic
+//! code, so every kernel of the layer inlines into it with the wide registers.
 //!
 //! # Bits
 //!
@@ -17,85 +18,131 @@
 //! product's result never depends on its place in a tile (every accumulator does the same
 //! arithmetic). The paths differ from one another in the last bits (the SIMD ones fuse the
 //! multiply and add and reduce more lanes), by about 1e-6 relative to the sum of `|w x|`; the
-//! shared tests below check each path exactly against itself and within that tolerance against
-//! the scalar reference and the portable path. Golden f32 outputs are therefore exact only for
-//! the path that wrote them (q8 is integer arithmetic and exact everywhere).
+//! shared tests below check each path the CPU has exactly against itself and within that
+//! tolerance against the scalar reference and the portable path. Golden f32 outputs are
+//! therefore exact only for the path that wrote them (q8 is integer arithmetic and exact
+//! everywhere).
 
 use super::dot::dotn;
 use super::elem::Elem;
+pub(crate) use super::kernel_path::{KernelPath, kernel_path};
 
-/// The kernel path of this build: `"avx512"`, `"avx2"` or `"portable"`.
-pub const KERNEL_PATH: &str = if cfg!(all(target_arch = "x86_64", target_feature = "avx512f")) {
-    "avx512"
-} else if cfg!(all(
-    target_arch = "x86_64",
-    target_feature = "avx2",
-    target_feature = "fma",
-    target_feature = "f16c"
-)) {
-    "avx2"
-} else {
-    "portable"
-};
+/// The kernels of one path, as a type, so that a layer written once is compiled once per path
+/// (`multiversion!`). The SIMD implementations (in `nn::simd`) may only run on a CPU that has
+/// their features: they are only named inside `multiversion!`'s `#[target_feature]` copies,
+/// which run after [`kernel_path`] checked the CPU, and in tests behind
+/// [`KernelPath::is_available`].
+pub(crate) trait Kernels {
+    /// The path these kernels are.
+    #[allow(dead_code)]
+    const PATH: KernelPath;
+    /// Output positions per convolution tile (patches sharing each weight load): 2 or 4.
+    const CONV_NR: usize;
+    /// `out[m][n] = w[m] . xs[n]`: `MR` weight rows (`xs[0].len()` elements of `E` each, read
+    /// from little-endian bytes) dotted with `NR` f32 rows of one length. `PL` is the lane count
+    /// of the portable kernel (8 for convolutions, 16 for linear layers); the SIMD kernels use
+    /// their register width.
+    fn dot_tile<E: Elem, const PL: usize, const MR: usize, const NR: usize>(
+        w: [&[u8]; MR],
+        xs: [&[f32]; NR],
+    ) -> [[f32; NR]; MR];
+    /// `R` dot products of `i8` rows with `i16` values (`nn::q8::dot::dot_rows`).
+    fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R];
+    /// The `MR x NR` dot products of `i8` rows with `u8` rows (`nn::q8::dot::dot_u8_tile`).
+    fn dot_u8_tile<const MR: usize, const NR: usize>(
+        w: [&[i8]; MR],
+        x: [&[u8]; NR],
+    ) -> [[i32; NR]; MR];
+}
 
-/// Output channels per convolution tile (rows of weights sharing each patch load).
-pub(crate) const CONV_MR: usize = 4;
-/// Output positions per convolution tile (patches sharing each weight load).
-pub(crate) const CONV_NR: usize = if cfg!(all(
-    target_arch = "x86_64",
-    target_feature = "avx2",
-    not(target_feature = "avx512f")
-)) {
-    2
-} else {
-    4
-};
-/// Weight rows per matrix-vector tile (rows sharing each load of `x`).
-pub(crate) const MATVEC_MR: usize = 4;
+/// The portable kernels (fixed-width lanes, no fused multiply-add; SSE2 for q8 on x86_64).
+pub(crate) struct Portable;
 
-/// `out[m][n] = w[m] . xs[n]`: `MR` weight rows (`xs[0].len()` elements of `E` each, read from
-/// little-endian bytes) dotted with `NR` f32 rows of one length, on this build's path. `PL` is
-/// the lane count of the portable kernel (8 for convolutions, 16 for linear layers, as before
-/// the SIMD paths existed); the SIMD kernels use their register width.
-#[inline(always)]
-pub(crate) fn dot_tile<E: Elem, const PL: usize, const MR: usize, const NR: usize>(
-    w: [&[u8]; MR],
-    xs: [&[f32]; NR],
-) -> [[f32; NR]; MR] {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-    {
-        super::simd::avx512::dot_tile::<E, MR, NR>(w, xs)
-    }
-    #[cfg(all(
-        target_arch = "x86_64",
-        target_feature = "avx2",
-        target_feature = "fma",
-        target_feature = "f16c",
-        not(target_feature = "avx512f")
-    ))]
-    {
-        super::simd::avx2::dot_tile::<E, MR, NR>(w, xs)
-    }
-    #[cfg(not(all(
-        target_arch = "x86_64",
-        any(
-            target_feature = "avx512f",
-            all(
-                target_feature = "avx2",
-                target_feature = "fma",
-                target_feature = "f16c"
-            )
-        )
-    )))]
-    {
+impl Kernels for Portable {
+    const PATH: KernelPath = KernelPath::Portable;
+    const CONV_NR: usize = 4;
+    #[inline(always)]
+    fn dot_tile<E: Elem, const PL: usize, const MR: usize, const NR: usize>(
+        w: [&[u8]; MR],
+        xs: [&[f32]; NR],
+    ) -> [[f32; NR]; MR] {
         portable_tile::<E, PL, MR, NR>(w, xs)
+    }
+    #[inline(always)]
+    fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
+        super::q8::dot::dot_rows_baseline(w, x)
+    }
+    #[inline(always)]
+    fn dot_u8_tile<const MR: usize, const NR: usize>(
+        w: [&[i8]; MR],
+        x: [&[u8]; NR],
+    ) -> [[i32; NR]; MR] {
+        super::q8::dot::dot_u8_tile_baseline(w, x)
     }
 }
 
+/// Output channels per convolution tile (rows of weights sharing each patch load).
+pub(crate) const CONV_MR: usize = 4;
+/// Weight rows per matrix-vector tile (rows sharing each load of `x`).
+pub(crate) const MATVEC_MR: usize = 4;
+
+/// Define `fn $name(args) -> ret { body }` once per kernel path: `body` names the path's
+/// [`Kernels`] as `$P`. On x86_64 the SIMD copies are `#[target_feature]` functions, so the
+/// `#[inline(always)]` code `body` calls compiles with their registers; the function runs the
+/// copy of [`kernel_path`]. Off x86_64 only the portable copy exists.
+macro_rules! multiversion {
+    ($P:ident => $(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?)
+        $(-> $ret:ty)? $body:block) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            use $crate::nn::kernel_path::{KernelPath, kernel_path};
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma,f16c")]
+            #[allow(clippy::too_many_arguments)]
+            fn avx2($($arg: $ty),*) $(-> $ret)? {
+                type $P = $crate::nn::simd::Avx2;
+                $body
+            }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,avx512bw,avx2,fma,f16c")]
+            #[allow(clippy::too_many_arguments)]
+            fn avx512($($arg: $ty),*) $(-> $ret)? {
+                type $P = $crate::nn::simd::Avx512;
+                $body
+            }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,avx512bw,avx512vnni,avx2,fma,f16c")]
+            #[allow(clippy::too_many_arguments)]
+            fn avx512vnni($($arg: $ty),*) $(-> $ret)? {
+                type $P = $crate::nn::simd::Avx512Vnni;
+                $body
+            }
+            match kernel_path() {
+                // SAFETY: `kernel_path` returns only a path whose features this CPU (and its
+                // OS) has, so each copy's instructions exist.
+                #[cfg(target_arch = "x86_64")]
+                #[allow(unsafe_code)]
+                KernelPath::Avx2 => unsafe { avx2($($arg),*) },
+                // SAFETY: as above.
+                #[cfg(target_arch = "x86_64")]
+                #[allow(unsafe_code)]
+                KernelPath::Avx512 => unsafe { avx512($($arg),*) },
+                // SAFETY: as above.
+                #[cfg(target_arch = "x86_64")]
+                #[allow(unsafe_code)]
+                KernelPath::Avx512Vnni => unsafe { avx512vnni($($arg),*) },
+                _ => {
+                    type $P = $crate::nn::kernel::Portable;
+                    $body
+                }
+            }
+        }
+    };
+}
+pub(crate) use multiversion;
+
 /// The portable tile: each weight row through [`dotn`] (one weight load shared by `NR` rows).
-/// Dead code in SIMD builds outside the tests, which compare against it.
 #[inline(always)]
-#[allow(dead_code)]
 pub(crate) fn portable_tile<E: Elem, const PL: usize, const MR: usize, const NR: usize>(
     w: [&[u8]; MR],
     xs: [&[f32]; NR],
@@ -117,11 +164,24 @@ pub(crate) fn dot_ref<E: Elem>(w: &[u8], x: &[f32]) -> f32 {
     s
 }
 
+/// Run `f` once per kernel path this CPU has, on this thread with that path chosen
+/// (`with_kernel_path`), and say loudly on stderr which paths `what` skipped.
+#[cfg(test)]
+pub(crate) fn for_each_path(what: &str, mut f: impl FnMut(KernelPath)) {
+    extern crate std;
+    for p in KernelPath::ALL {
+        match super::kernel_path::with_kernel_path(p, || f(p)) {
+            Ok(()) => std::eprintln!("{what}: path `{p}` checked"),
+            Err(e) => std::eprintln!("{what}: path `{p}` SKIPPED: {e}"),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
-    //! The shared kernel suite: whatever path this build runs is checked against the scalar
+    //! The shared kernel suite: every path this CPU has is checked against the scalar
     //! reference and the portable kernel, for both element types, every tile shape the layers
-    //! use and lengths around every lane boundary.
+    //! use and lengths around every lane boundary; a path the CPU lacks is reported as skipped.
     extern crate std;
     use super::super::elem::{F16, F32};
     use super::*;
@@ -164,26 +224,27 @@ mod tests {
         let scale: f32 = w.iter().zip(x).map(|(w, x)| (w * x).abs()).sum();
         assert!(
             (a - b).abs() <= 1e-5 * scale.max(1e-6),
-            "{what}: {a} vs {b} (scale {scale}, path {KERNEL_PATH})"
+            "{what}: {a} vs {b} (scale {scale})"
         );
     }
 
-    fn check<E: Elem, const PL: usize, const MR: usize, const NR: usize>(
+    fn check<K: Kernels, E: Elem, const PL: usize, const MR: usize, const NR: usize>(
         bytes: &[Vec<u8>],
         c: &Case,
         tag: &str,
     ) {
+        let tag = std::format!("{} {tag}", K::PATH);
         let w: [&[u8]; MR] = core::array::from_fn(|m| bytes[m].as_slice());
         let xs: [&[f32]; NR] = core::array::from_fn(|n| c.x[n].as_slice());
-        let tile = dot_tile::<E, PL, MR, NR>(w, xs);
+        let tile = K::dot_tile::<E, PL, MR, NR>(w, xs);
         let port = portable_tile::<E, PL, MR, NR>(w, xs);
-        let again = dot_tile::<E, PL, MR, NR>(w, xs);
+        let again = K::dot_tile::<E, PL, MR, NR>(w, xs);
         for m in 0..MR {
             for n in 0..NR {
                 let what = std::format!("{tag} {MR}x{NR} len {} ({m},{n})", c.x[0].len());
                 assert_eq!(tile[m][n].to_bits(), again[m][n].to_bits(), "{what}: rerun");
                 // A product's bits do not depend on its place or the tile's shape.
-                let one = dot_tile::<E, PL, 1, 1>([w[m]], [xs[n]])[0][0];
+                let one = K::dot_tile::<E, PL, 1, 1>([w[m]], [xs[n]])[0][0];
                 assert_eq!(tile[m][n].to_bits(), one.to_bits(), "{what}: grouping");
                 let reference = dot_ref::<E>(w[m], xs[n]);
                 assert_close(tile[m][n], reference, &c.w32[m], xs[n], &what);
@@ -192,33 +253,25 @@ mod tests {
         }
     }
 
-    #[test]
-    fn every_kernel_matches_the_scalar_reference_and_the_portable_path() {
-        std::eprintln!("kernel tests: path `{KERNEL_PATH}`");
-        if KERNEL_PATH == "portable" {
-            std::eprintln!(
-                "kernel tests: NO SIMD kernel is checked in this build (portable only); run \
-                 them with RUSTFLAGS=\"-C target-cpu=native\" on x86_64"
-            );
-        }
+    fn suite<K: Kernels>() {
         let mut rng = Rng::seed(3);
         for len in LENS {
             let c = case(&mut rng, len);
-            check::<F32, 8, 4, 4>(&c.b32, &c, "f32");
-            check::<F32, 8, 4, 2>(&c.b32, &c, "f32");
-            check::<F32, 8, CONV_MR, CONV_NR>(&c.b32, &c, "f32");
-            check::<F32, 16, 4, 1>(&c.b32, &c, "f32");
-            check::<F32, 16, 1, 3>(&c.b32, &c, "f32");
-            check::<F16, 8, 4, 4>(&c.b16, &c, "f16");
-            check::<F16, 8, 4, 2>(&c.b16, &c, "f16");
-            check::<F16, 16, MATVEC_MR, 1>(&c.b16, &c, "f16");
-            check::<F16, 16, 3, 1>(&c.b16, &c, "f16");
+            check::<K, F32, 8, 4, 4>(&c.b32, &c, "f32");
+            check::<K, F32, 8, 4, 2>(&c.b32, &c, "f32");
+            check::<K, F32, 8, CONV_MR, 4>(&c.b32, &c, "f32");
+            check::<K, F32, 16, 4, 1>(&c.b32, &c, "f32");
+            check::<K, F32, 16, 1, 3>(&c.b32, &c, "f32");
+            check::<K, F16, 8, 4, 4>(&c.b16, &c, "f16");
+            check::<K, F16, 8, 4, 2>(&c.b16, &c, "f16");
+            check::<K, F16, 16, MATVEC_MR, 1>(&c.b16, &c, "f16");
+            check::<K, F16, 16, 3, 1>(&c.b16, &c, "f16");
         }
+        f16_exact::<K>();
     }
 
-    #[test]
-    fn f16_weights_are_converted_exactly() {
-        // Unit activations: each product is the weight itself, so a wrong conversion shows.
+    /// Unit activations: each product is the weight itself, so a wrong conversion shows.
+    fn f16_exact<K: Kernels>() {
         let mut rng = Rng::seed(5);
         let halves: Vec<u16> = (0..64)
             .map(|_| {
@@ -235,9 +288,29 @@ mod tests {
             w[i * 2..i * 2 + 2].copy_from_slice(&h.to_le_bytes());
             let mut x = [0.0f32; 64];
             x[i] = 1.0;
-            let got = dot_tile::<F16, 16, 1, 1>([&w], [&x])[0][0];
+            let got = K::dot_tile::<F16, 16, 1, 1>([&w], [&x])[0][0];
             let want = half::f16::from_bits(h).to_f32();
-            assert_eq!(got.to_bits(), (want + 0.0).to_bits(), "{h:#06x}");
+            assert_eq!(
+                got.to_bits(),
+                (want + 0.0).to_bits(),
+                "{} {h:#06x}",
+                K::PATH
+            );
         }
+    }
+
+    #[test]
+    fn every_kernel_matches_the_scalar_reference_and_the_portable_path() {
+        for_each_path("f32/f16 kernel tests", |p| match p {
+            KernelPath::Portable => suite::<Portable>(),
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx2 => suite::<crate::nn::simd::Avx2>(),
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx512 => suite::<crate::nn::simd::Avx512>(),
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx512Vnni => suite::<crate::nn::simd::Avx512Vnni>(),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => unreachable!("only the portable path off x86_64"),
+        });
     }
 }

@@ -3,19 +3,18 @@
 //! `F16`, f32 accumulation).
 //!
 //! Every layer runs on one inner kernel, a register tile of dot products (`kernel`): explicit
-//! `core::arch` SIMD on x86_64 builds with AVX-512 or AVX2/FMA/F16C enabled (`simd`), else
-//! portable Rust written so that the compiler vectorizes it (fixed-width lane accumulators,
-//! fixed reduction order, no fused multiply-add). Each path gives bit-identical results run to
-//! run; the paths differ from one another in the last bits (see `kernel` for how much and how
-//! the shared tests check it).
+//! `core::arch` SIMD on x86_64 CPUs with AVX-512 or AVX2/FMA/F16C (`simd`), chosen at run time
+//! (`kernel_path`), else portable Rust written so that the compiler vectorizes it (fixed-width
+//! lane accumulators, fixed reduction order, no fused multiply-add). Each path gives
+//! bit-identical results run to run; the paths differ from one another in the last bits (see
+//! `kernel` for how much and how the shared tests check it).
 
 pub(crate) mod activation;
 pub(crate) mod conv;
-// The portable kernel is dead code in SIMD builds outside the tests (their yardstick).
-#[allow(dead_code)]
 pub(crate) mod dot;
 pub(crate) mod elem;
 pub(crate) mod kernel;
+pub(crate) mod kernel_path;
 pub(crate) mod linear;
 pub(crate) mod lstm;
 pub(crate) mod norm;

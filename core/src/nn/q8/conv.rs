@@ -5,8 +5,8 @@
 //! file's `i8` weight rows and the patches as they are. The first layer reads the raw pixels
 //! (scale 1/255).
 
-use super::dot::dot_u8_tile;
 use super::{as_i8, i32_at, requant, requant_row, round_shift};
+use crate::nn::kernel::{Kernels, multiversion};
 
 /// Output channels per tile.
 pub(crate) const MR: usize = 4;
@@ -108,6 +108,7 @@ fn chw_interior<const K: usize>(
 }
 
 /// [`chw_interior`] for any kernel size.
+#[inline(always)]
 fn chw_interior_any(patch: &mut [u8], data: &[u8], side: usize, k: usize, iy0: usize, ix0: usize) {
     for (c, pc) in patch.chunks_exact_mut(k * k).enumerate() {
         let base = (c * side + iy0) * side + ix0;
@@ -127,7 +128,8 @@ fn valid_range(start: isize, k: usize, lo: isize, hi: isize) -> (usize, usize) {
 }
 
 /// The patches of the output positions `p0..p0 + patches.len() / kk` (row-major over the
-/// `os x os` output) into `patches`.
+/// `os x os` output) into `patches` (inlined into each path's copy of the layer).
+#[inline(always)]
 fn fill_patches(layer: &ConvLayer, input: &Input<'_>, os: usize, p0: usize, patches: &mut [u8]) {
     let (k, s, p) = (layer.kernel, layer.stride as isize, layer.padding as isize);
     let kk = layer.in_channels * k * k;
@@ -287,51 +289,53 @@ pub(crate) fn conv2d_relu_q8(
     conv2d_q8(layer, input, w, b, rq, Epilogue::Relu, patches, out);
 }
 
-/// [`conv2d_relu_q8`] with any [`Epilogue`] (`rq` `[o, 3]` for [`Epilogue::AddRelu`]).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn conv2d_q8(
-    layer: &ConvLayer,
-    input: &Input<'_>,
-    w: &[u8],
-    b: &[u8],
-    rq: &[u8],
-    epilogue: Epilogue<'_>,
-    patches: &mut [i16],
-    out: &mut [u8],
-) {
-    let os = layer.out_size(input.side());
-    let kk = layer.in_channels * layer.kernel * layer.kernel;
-    let oc = layer.out_channels;
-    let w = as_i8(w);
-    let patches: &mut [u8] = bytemuck::cast_slice_mut(patches);
-    // Positions per band: as many as the scratch holds, at least one output row.
-    let band = (patches.len() / kk.max(1)).min(os * os);
-    assert!(os == 0 || band > 0, "patch scratch smaller than one patch");
-    let mut p0 = 0;
-    while p0 < os * os {
-        let n = band.min(os * os - p0);
-        let patches = &mut patches[..n * kk];
-        fill_patches(layer, input, os, p0, patches);
-        let rows = Band {
-            w,
-            b,
-            rq,
-            kk,
-            patches,
-            plane: os * os,
-            p0,
-            epilogue,
-        };
-        let mut o = 0;
-        while o + MR <= oc {
-            rows.run::<MR>(o, out);
-            o += MR;
+multiversion! { K =>
+    /// [`conv2d_relu_q8`] with any [`Epilogue`] (`rq` `[o, 3]` for [`Epilogue::AddRelu`]).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn conv2d_q8(
+        layer: &ConvLayer,
+        input: &Input<'_>,
+        w: &[u8],
+        b: &[u8],
+        rq: &[u8],
+        epilogue: Epilogue<'_>,
+        patches: &mut [i16],
+        out: &mut [u8],
+    ) {
+        let os = layer.out_size(input.side());
+        let kk = layer.in_channels * layer.kernel * layer.kernel;
+        let oc = layer.out_channels;
+        let w = as_i8(w);
+        let patches: &mut [u8] = bytemuck::cast_slice_mut(patches);
+        // Positions per band: as many as the scratch holds, at least one output row.
+        let band = (patches.len() / kk.max(1)).min(os * os);
+        assert!(os == 0 || band > 0, "patch scratch smaller than one patch");
+        let mut p0 = 0;
+        while p0 < os * os {
+            let n = band.min(os * os - p0);
+            let patches = &mut patches[..n * kk];
+            fill_patches(layer, input, os, p0, patches);
+            let rows = Band {
+                w,
+                b,
+                rq,
+                kk,
+                patches,
+                plane: os * os,
+                p0,
+                epilogue,
+            };
+            let mut o = 0;
+            while o + MR <= oc {
+                rows.run::<K, MR>(o, out);
+                o += MR;
+            }
+            while o < oc {
+                rows.run::<K, 1>(o, out);
+                o += 1;
+            }
+            p0 += n;
         }
-        while o < oc {
-            rows.run::<1>(o, out);
-            o += 1;
-        }
-        p0 += n;
     }
 }
 
@@ -352,19 +356,19 @@ struct Band<'a> {
 impl Band<'_> {
     /// Channels `o0..o0 + M` at every position of the band, `NR` positions per tile.
     #[inline(always)]
-    fn run<const M: usize>(&self, o0: usize, out: &mut [u8]) {
+    fn run<K: Kernels, const M: usize>(&self, o0: usize, out: &mut [u8]) {
         let kk = self.kk;
         let n = self.patches.len() / kk;
         let w: [&[i8]; M] = core::array::from_fn(|m| &self.w[(o0 + m) * kk..(o0 + m + 1) * kk]);
         let patch = |i: usize| &self.patches[i * kk..(i + 1) * kk];
         // The requantization of channel `o0 + m` in every lane of a tile (lanes `m * NR + n`).
         if !matches!(self.epilogue, Epilogue::Relu) {
-            return self.run_general::<M>(o0, w, out);
+            return self.run_general::<K, M>(o0, w, out);
         }
         let lanes = Lanes::new(self, |k| o0 + k / NR);
         let mut i = 0;
         while i + NR <= n {
-            let t = dot_u8_tile::<M, NR>(w, core::array::from_fn(|j| patch(i + j)));
+            let t = K::dot_u8_tile::<M, NR>(w, core::array::from_fn(|j| patch(i + j)));
             let mut acc = [0i32; LANES];
             for (m, r) in t.iter().enumerate() {
                 acc[m * NR..(m + 1) * NR].copy_from_slice(r);
@@ -377,7 +381,7 @@ impl Band<'_> {
             i += NR;
         }
         while i < n {
-            let t = dot_u8_tile::<M, 1>(w, [patch(i)]);
+            let t = K::dot_u8_tile::<M, 1>(w, [patch(i)]);
             for (m, r) in t.iter().enumerate() {
                 let (o, lane) = (o0 + m, m * NR);
                 out[o * self.plane + self.p0 + i] = lanes.one(lane, r[0]);
@@ -392,7 +396,7 @@ impl Band<'_> {
     /// output (the shortcut's rescaling is not worth lanes: these layers are bound by their
     /// `in * 9` products per output).
     #[inline(always)]
-    fn run_general<const M: usize>(&self, o0: usize, w: [&[i8]; M], out: &mut [u8]) {
+    fn run_general<K: Kernels, const M: usize>(&self, o0: usize, w: [&[i8]; M], out: &mut [u8]) {
         let kk = self.kk;
         let n = self.patches.len() / kk;
         let patch = |i: usize| &self.patches[i * kk..(i + 1) * kk];
@@ -402,7 +406,7 @@ impl Band<'_> {
         };
         let mut i = 0;
         while i + NR <= n {
-            let t = dot_u8_tile::<M, NR>(w, core::array::from_fn(|j| patch(i + j)));
+            let t = K::dot_u8_tile::<M, NR>(w, core::array::from_fn(|j| patch(i + j)));
             for (m, r) in t.iter().enumerate() {
                 for (j, &acc) in r.iter().enumerate() {
                     put(m, i + j, acc);
@@ -411,7 +415,7 @@ impl Band<'_> {
             i += NR;
         }
         while i < n {
-            let t = dot_u8_tile::<M, 1>(w, [patch(i)]);
+            let t = K::dot_u8_tile::<M, 1>(w, [patch(i)]);
             for (m, r) in t.iter().enumerate() {
                 put(m, i, r[0]);
             }
@@ -571,6 +575,10 @@ mod tests {
 
     #[test]
     fn conv_equals_the_integer_reference_with_padding_and_from_a_scene_window() {
+        crate::nn::kernel::for_each_path("q8 conv", |_| conv_equals_the_integer_reference());
+    }
+
+    fn conv_equals_the_integer_reference() {
         let mut rng = Rng::seed(12);
         let layer = ConvLayer {
             in_channels: 3,

@@ -4,37 +4,122 @@
 //! im2col patches as they are). Sums are exact in `i32` for every layer the loader accepts, so
 //! every path gives the same bits.
 //!
-//! On x86_64, SSE2 (always present there) runs `pmaddwd`: eight `i16` products summed in
-//! pairs into four `i32` lanes per instruction (`sse2`); a build with AVX2 or AVX-512BW enabled
-//! runs its 256- or 512-bit form (`avx2`, `avx512`), and one with AVX-512 VNNI as well
-//! (`-C target-cpu=native` on this machine) runs the `u8 x i8` tile with `vpdpbusd`: 64
-//! products summed in fours into sixteen `i32` lanes per instruction, no widening. Elsewhere a
-//! portable loop in fixed lanes. The shared test checks the path a build runs and the portable
-//! one against the scalar reference, for equality.
+//! On x86_64, the portable path runs SSE2 (always present there) `pmaddwd`: eight `i16`
+//! products summed in pairs into four `i32` lanes per instruction (`sse2`). The `avx2` and
+//! `avx512` paths run its 256- and 512-bit forms on bytes widened to `i16` (exact: a product
+//! of a `u8` and an `i8` fits `i16`'s pair sums in `i32`, unlike `vpmaddubsw`, whose `i16` pair
+//! sums saturate), and `avx512vnni` runs the `u8 x i8` tile with `vpdpbusd`: 64 products summed
+//! in fours into sixteen `i32` lanes per instruction, no widening. Elsewhere a portable loop in
+//! fixed lanes. [`dot_rows`] and [`dot_u8_tile`] run the path `nn::kernel_path` chose; a
+//! layer compiled per path (`multiversion!`) calls its path's [`Kernels`] directly. The shared
+//! test checks every path the CPU has against the scalar reference, for equality.
+
+use crate::nn::kernel::{KernelPath, kernel_path};
 
 /// Elements per block: one 128-bit vector of `i16`.
 const B: usize = 8;
 
-/// `R` dot products of the `i8` rows `w` with `x` (each row at least `x.len()` long).
-#[inline(always)]
+/// `R` dot products of the `i8` rows `w` with `x` (each row at least `x.len()` long), on the
+/// path [`kernel_path`] chose.
+#[inline]
 pub(crate) fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512bw"))]
-    {
-        avx512::dot_rows(w, x)
+    match kernel_path() {
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx2 => tf::dot_rows_avx2(w, x),
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx512 => tf::dot_rows_avx512(w, x),
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx512Vnni => tf::dot_rows_avx512vnni(w, x),
+        _ => dot_rows_baseline(w, x),
     }
-    #[cfg(all(
-        target_arch = "x86_64",
-        target_feature = "avx2",
-        not(target_feature = "avx512bw")
-    ))]
-    {
-        avx2::dot_rows(w, x)
+}
+
+/// The `MR x NR` dot products of the `i8` weight rows `w` with the `u8` rows `x` (all
+/// `x[0].len()` long; each weight row at least that long), on the path [`kernel_path`] chose.
+#[inline]
+pub(crate) fn dot_u8_tile<const MR: usize, const NR: usize>(
+    w: [&[i8]; MR],
+    x: [&[u8]; NR],
+) -> [[i32; NR]; MR] {
+    match kernel_path() {
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx2 => tf::dot_u8_tile_avx2(w, x),
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx512 => tf::dot_u8_tile_avx512(w, x),
+        #[cfg(target_arch = "x86_64")]
+        KernelPath::Avx512Vnni => tf::dot_u8_tile_avx512vnni(w, x),
+        _ => dot_u8_tile_baseline(w, x),
     }
-    #[cfg(all(
-        target_arch = "x86_64",
-        target_feature = "sse2",
-        not(target_feature = "avx2")
-    ))]
+}
+
+/// The `#[target_feature]` entries of [`dot_rows`] and [`dot_u8_tile`] per path.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod tf {
+    use crate::nn::kernel::Kernels;
+    use crate::nn::simd::{Avx2, Avx512, Avx512Vnni};
+
+    macro_rules! entries {
+        ($rows:ident, $tile:ident, $k:ty, $features:literal) => {
+            #[target_feature(enable = $features)]
+            fn $rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
+                <$k>::dot_rows(w, x)
+            }
+            #[target_feature(enable = $features)]
+            fn $tile<const MR: usize, const NR: usize>(
+                w: [&[i8]; MR],
+                x: [&[u8]; NR],
+            ) -> [[i32; NR]; MR] {
+                <$k>::dot_u8_tile(w, x)
+            }
+        };
+    }
+    entries!(rows_avx2, tile_avx2, Avx2, "avx2,fma,f16c");
+    entries!(rows_avx512, tile_avx512, Avx512, "avx512f,avx512bw,avx2");
+    entries!(
+        rows_vnni,
+        tile_vnni,
+        Avx512Vnni,
+        "avx512f,avx512bw,avx512vnni,avx2"
+    );
+
+    macro_rules! safe {
+        ($name:ident, $rows:ident, $tile_name:ident, $tile:ident) => {
+            #[inline]
+            pub(super) fn $name<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
+                // SAFETY: only called when `kernel_path` chose this path, which it does only
+                // on a CPU with its features.
+                unsafe { $rows(w, x) }
+            }
+            #[inline]
+            pub(super) fn $tile_name<const MR: usize, const NR: usize>(
+                w: [&[i8]; MR],
+                x: [&[u8]; NR],
+            ) -> [[i32; NR]; MR] {
+                // SAFETY: as above.
+                unsafe { $tile(w, x) }
+            }
+        };
+    }
+    safe!(dot_rows_avx2, rows_avx2, dot_u8_tile_avx2, tile_avx2);
+    safe!(
+        dot_rows_avx512,
+        rows_avx512,
+        dot_u8_tile_avx512,
+        tile_avx512
+    );
+    safe!(
+        dot_rows_avx512vnni,
+        rows_vnni,
+        dot_u8_tile_avx512vnni,
+        tile_vnni
+    );
+}
+
+/// [`dot_rows`] of the portable path: SSE2 on x86_64, else the portable loop.
+#[inline(always)]
+pub(crate) fn dot_rows_baseline<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
     {
         sse2::dot_rows(w, x)
     }
@@ -44,30 +129,13 @@ pub(crate) fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
     }
 }
 
-/// The `MR x NR` dot products of the `i8` weight rows `w` with the `u8` rows `x` (all
-/// `x[0].len()` long; each weight row at least that long).
+/// [`dot_u8_tile`] of the portable path: SSE2 on x86_64, else the portable loop.
 #[inline(always)]
-pub(crate) fn dot_u8_tile<const MR: usize, const NR: usize>(
+pub(crate) fn dot_u8_tile_baseline<const MR: usize, const NR: usize>(
     w: [&[i8]; MR],
     x: [&[u8]; NR],
 ) -> [[i32; NR]; MR] {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512bw"))]
-    {
-        avx512::dot_u8_tile(w, x)
-    }
-    #[cfg(all(
-        target_arch = "x86_64",
-        target_feature = "avx2",
-        not(target_feature = "avx512bw")
-    ))]
-    {
-        avx2::dot_u8_tile(w, x)
-    }
-    #[cfg(all(
-        target_arch = "x86_64",
-        target_feature = "sse2",
-        not(target_feature = "avx2")
-    ))]
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
     {
         sse2::dot_u8_tile(w, x)
     }
@@ -171,11 +239,7 @@ pub(crate) fn dot_ref(w: &[i32], x: &[i32]) -> i32 {
     w.iter().zip(x).map(|(a, b)| a * b).sum()
 }
 
-#[cfg(all(
-    target_arch = "x86_64",
-    target_feature = "sse2",
-    not(target_feature = "avx2")
-))]
+#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
 #[allow(unsafe_code)]
 mod sse2 {
     use super::B;
@@ -286,13 +350,10 @@ mod sse2 {
     }
 }
 
-#[cfg(all(
-    target_arch = "x86_64",
-    target_feature = "avx2",
-    not(target_feature = "avx512bw")
-))]
+/// AVX2: only run inlined into `#[target_feature(enable = "avx2")]` code (see the module doc).
+#[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
-mod avx2 {
+pub(crate) mod avx2 {
     use core::arch::x86_64::*;
 
     /// Elements per block: one 256-bit vector of `i16`.
@@ -307,7 +368,7 @@ mod avx2 {
     }
 
     #[inline(always)]
-    pub(super) fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
+    pub(crate) fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
         let len = x.len();
         for r in &w {
             assert!(r.len() >= len, "weight row shorter than x");
@@ -340,7 +401,7 @@ mod avx2 {
     }
 
     #[inline(always)]
-    pub(super) fn dot_u8_tile<const MR: usize, const NR: usize>(
+    pub(crate) fn dot_u8_tile<const MR: usize, const NR: usize>(
         w: [&[i8]; MR],
         x: [&[u8]; NR],
     ) -> [[i32; NR]; MR] {
@@ -379,9 +440,11 @@ mod avx2 {
     }
 }
 
-#[cfg(all(target_arch = "x86_64", target_feature = "avx512bw"))]
+/// AVX-512 F + BW (and VNNI where `VNNI`): only run inlined into `#[target_feature]` code
+/// with those features (see the module doc).
+#[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
-mod avx512 {
+pub(crate) mod avx512 {
     use core::arch::x86_64::*;
 
     /// Elements per block: one 512-bit vector of `i16`.
@@ -389,15 +452,12 @@ mod avx512 {
 
     /// `acc + pmaddwd(a, b)`: one `vpdpwssd` with VNNI.
     #[inline(always)]
-    fn madd_add(acc: __m512i, a: __m512i, b: __m512i) -> __m512i {
-        // SAFETY: register arithmetic only.
+    fn madd_add<const VNNI: bool>(acc: __m512i, a: __m512i, b: __m512i) -> __m512i {
+        // SAFETY: register arithmetic only (VNNI only where the caller's path has it).
         unsafe {
-            #[cfg(target_feature = "avx512vnni")]
-            {
+            if VNNI {
                 _mm512_dpwssd_epi32(acc, a, b)
-            }
-            #[cfg(not(target_feature = "avx512vnni"))]
-            {
+            } else {
                 _mm512_add_epi32(acc, _mm512_madd_epi16(a, b))
             }
         }
@@ -412,7 +472,7 @@ mod avx512 {
     }
 
     #[inline(always)]
-    pub(super) fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
+    pub(crate) fn dot_rows<const VNNI: bool, const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
         let len = x.len();
         for r in &w {
             assert!(r.len() >= len, "weight row shorter than x");
@@ -429,7 +489,7 @@ mod avx512 {
                 for r in 0..R {
                     let wb = _mm256_loadu_si256(w[r].as_ptr().add(i) as *const __m256i);
                     let wv = _mm512_cvtepi8_epi16(wb);
-                    acc[r] = madd_add(acc[r], wv, xv);
+                    acc[r] = madd_add::<VNNI>(acc[r], wv, xv);
                 }
             }
             i += V;
@@ -452,30 +512,30 @@ mod avx512 {
     ///
     /// The bytes `mask` selects at `w` and `x` are readable.
     #[inline(always)]
-    unsafe fn block(acc: __m512i, w: *const i8, x: *const u8, mask: u64) -> __m512i {
+    unsafe fn block<const VNNI: bool>(
+        acc: __m512i,
+        w: *const i8,
+        x: *const u8,
+        mask: u64,
+    ) -> __m512i {
         // SAFETY: masked loads read only the selected bytes (the caller's guarantee).
         unsafe {
-            #[cfg(target_feature = "avx512vnni")]
-            {
+            if VNNI {
                 let xv = _mm512_maskz_loadu_epi8(mask, x as *const i8);
                 let wv = _mm512_maskz_loadu_epi8(mask, w);
                 _mm512_dpbusd_epi32(acc, xv, wv)
-            }
-            #[cfg(not(target_feature = "avx512vnni"))]
-            {
+            } else {
                 let xv = _mm512_cvtepu8_epi16(_mm256_maskz_loadu_epi8(mask as u32, x as *const i8));
                 let wv = _mm512_cvtepi8_epi16(_mm256_maskz_loadu_epi8(mask as u32, w));
-                madd_add(acc, wv, xv)
+                madd_add::<false>(acc, wv, xv)
             }
         }
     }
 
     /// Bytes per [`block`].
-    const BLOCK: usize = if cfg!(target_feature = "avx512vnni") {
-        2 * V
-    } else {
-        V
-    };
+    const fn block_len(vnni: bool) -> usize {
+        if vnni { 2 * V } else { V }
+    }
 
     /// The lane sums of 16 vectors, in their order, in one vector (a fixed tree: pairs of
     /// 32-bit lanes, of 64-bit lanes, then of 128-bit lanes).
@@ -506,16 +566,17 @@ mod avx512 {
     }
 
     #[inline(always)]
-    pub(super) fn dot_u8_tile<const MR: usize, const NR: usize>(
+    pub(crate) fn dot_u8_tile<const VNNI: bool, const MR: usize, const NR: usize>(
         w: [&[i8]; MR],
         x: [&[u8]; NR],
     ) -> [[i32; NR]; MR] {
         let len = super::tile_len(&w, &x);
+        let block_bytes = block_len(VNNI);
         // SAFETY: zeroing needs no memory access.
         let mut acc = [[unsafe { _mm512_setzero_si512() }; NR]; MR];
         let mut i = 0;
         while i < len {
-            let n_valid = (len - i).min(BLOCK);
+            let n_valid = (len - i).min(block_bytes);
             let mask = if n_valid == 64 {
                 u64::MAX
             } else {
@@ -526,12 +587,12 @@ mod avx512 {
             unsafe {
                 for m in 0..MR {
                     for n in 0..NR {
-                        acc[m][n] =
-                            block(acc[m][n], w[m].as_ptr().add(i), x[n].as_ptr().add(i), mask);
+                        let (wp, xp) = (w[m].as_ptr().add(i), x[n].as_ptr().add(i));
+                        acc[m][n] = block::<VNNI>(acc[m][n], wp, xp, mask);
                     }
                 }
             }
-            i += BLOCK;
+            i += block_bytes;
         }
         let mut out = [[0i32; NR]; MR];
         if MR * NR == 16 {
@@ -556,6 +617,7 @@ mod avx512 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::kernel::Kernels;
     use crate::rng::Rng;
 
     extern crate std;
@@ -566,28 +628,25 @@ mod tests {
     }
 
     #[test]
-    #[allow(clippy::needless_range_loop)] // (row, column) indices read clearer here.
     fn every_path_equals_the_scalar_reference_for_every_length_and_tile() {
-        #[cfg(all(target_arch = "x86_64", target_feature = "avx512bw"))]
-        std::eprintln!(
-            "q8 dot: AVX-512BW path (u8 tile: VNNI {}) checked against the portable one and the \
-             reference",
-            cfg!(target_feature = "avx512vnni")
-        );
-        #[cfg(all(
-            target_arch = "x86_64",
-            target_feature = "avx2",
-            not(target_feature = "avx512bw")
-        ))]
-        std::eprintln!("q8 dot: AVX2 path checked against the portable one and the reference");
-        #[cfg(all(
-            target_arch = "x86_64",
-            target_feature = "sse2",
-            not(target_feature = "avx2")
-        ))]
-        std::eprintln!("q8 dot: SSE2 path checked against the portable one and the reference");
-        #[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
-        std::eprintln!("q8 dot: NO SIMD path on this target, the portable one only");
+        use crate::nn::kernel::{Portable, for_each_path};
+        for_each_path("q8 dot tests", |p| match p {
+            KernelPath::Portable => suite::<Portable>(),
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx2 => suite::<crate::nn::simd::Avx2>(),
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx512 => suite::<crate::nn::simd::Avx512>(),
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx512Vnni => suite::<crate::nn::simd::Avx512Vnni>(),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => unreachable!("only the portable path off x86_64"),
+        });
+    }
+
+    /// `K`'s kernels and the dispatching ones (on the path `for_each_path` chose) against the
+    /// reference and the portable loops.
+    #[allow(clippy::needless_range_loop)] // (row, column) indices read clearer here.
+    fn suite<K: Kernels>() {
         let mut rng = Rng::seed(9);
         for len in [
             0usize, 1, 7, 8, 9, 15, 16, 17, 31, 63, 64, 65, 128, 192, 577, 3136,
@@ -621,7 +680,8 @@ mod tests {
             let xs = [&x[0][..], &x[1], &x[2]];
             let expect = |m: usize, n: usize| dot_ref(&wide(&w[m]), &wide(&x[n]));
             for n in 0..3 {
-                let got = dot_rows(rows, xs[n]);
+                let got = K::dot_rows(rows, xs[n]);
+                assert_eq!(got, dot_rows(rows, xs[n]), "len {len}");
                 assert_eq!(got, dot_rows_portable(rows, xs[n]), "len {len}");
                 for m in 0..4 {
                     assert_eq!(got[m], expect(m, n), "len {len}");
@@ -643,20 +703,21 @@ mod tests {
                 .collect();
             let x8s = [&x8[0][..], &x8[1], &x8[2], &x8[3]];
             let expect8 = |m: usize, n: usize| dot_ref(&wide(&w[m]), &wide(&x8[n]));
-            let tile = dot_u8_tile::<4, 4>(rows, x8s);
+            let tile = K::dot_u8_tile::<4, 4>(rows, x8s);
+            assert_eq!(tile, dot_u8_tile::<4, 4>(rows, x8s));
             assert_eq!(tile, dot_u8_tile_portable::<4, 4>(rows, x8s));
             for m in 0..4 {
                 for n in 0..4 {
                     assert_eq!(tile[m][n], expect8(m, n), "len {len}");
                 }
             }
-            let tile = dot_u8_tile::<4, 1>(rows, [x8s[3]]);
+            let tile = K::dot_u8_tile::<4, 1>(rows, [x8s[3]]);
             assert_eq!(tile, dot_u8_tile_portable::<4, 1>(rows, [x8s[3]]));
             for m in 0..4 {
                 assert_eq!(tile[m][0], expect8(m, 3), "len {len}");
             }
             assert_eq!(
-                dot_u8_tile::<1, 1>([rows[1]], [x8s[2]])[0][0],
+                K::dot_u8_tile::<1, 1>([rows[1]], [x8s[2]])[0][0],
                 expect8(1, 2)
             );
         }

@@ -1,5 +1,7 @@
 //! AVX2 + FMA + F16C tile of dot products: 8 lanes, FMA accumulation, one accumulator per
-//! product.
+//! product. Everything here is `#[inline(always)]` and only runs inlined into the
+//! `#[target_feature(enable = "avx2,fma,f16c")]` copies of the layers (or, in the tests, on a
+//! CPU checked to have them).
 
 use super::checked_len;
 use crate::nn::elem::Elem;
@@ -25,8 +27,8 @@ unsafe fn load_w<E: Elem>(p: *const u8) -> __m256 {
 /// Sum of the 8 lanes in a fixed order (halves, then quarters, ...).
 #[inline(always)]
 fn reduce(v: __m256) -> f32 {
-    // SAFETY: register-only shuffles and adds (no memory access) of AVX and SSE3, which this
-    // module is only compiled with (`cfg(target_feature = "avx2")` implies both).
+    // SAFETY: register-only shuffles and adds (no memory access) of AVX and SSE3, which the
+    // CPU has wherever this module runs (see the module doc).
     unsafe {
         let q = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
         let e = _mm_add_ps(q, _mm_movehl_ps(q, q));
@@ -44,7 +46,7 @@ pub(crate) fn dot_tile<E: Elem, const MR: usize, const NR: usize>(
 ) -> [[f32; NR]; MR] {
     let len = checked_len(&w, &xs, E::SIZE);
     let blocks = len / 8;
-    // SAFETY: a register constant (AVX, enabled for this module).
+    // SAFETY: a register constant (AVX, present wherever this module runs).
     let mut acc = [[unsafe { _mm256_setzero_ps() }; NR]; MR];
     for b in 0..blocks {
         // SAFETY: `b < len / 8`, so elements `8b..8b+8` are inside every `x` row (each `len`

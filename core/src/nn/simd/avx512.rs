@@ -1,4 +1,6 @@
 //! AVX-512F tile of dot products: 16 lanes, FMA accumulation, one accumulator per product.
+//! Everything here is `#[inline(always)]` and only runs inlined into the `#[target_feature]`
+//! AVX-512 copies of the layers (or, in the tests, on a CPU checked to have AVX-512).
 
 use super::checked_len;
 use crate::nn::elem::Elem;
@@ -25,7 +27,7 @@ unsafe fn load_w<E: Elem>(p: *const u8) -> __m512 {
 #[inline(always)]
 fn reduce(v: __m512) -> f32 {
     // SAFETY: register-only shuffles and adds (no memory access) of AVX-512F and its subsets,
-    // which this module is only compiled with (`cfg(target_feature = "avx512f")`).
+    // which the CPU has wherever this module runs (see the module doc).
     unsafe {
         let hi = _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(v)));
         let h = _mm256_add_ps(_mm512_castps512_ps256(v), hi);
@@ -42,8 +44,8 @@ fn reduce(v: __m512) -> f32 {
 /// `4 * (i % 4) + i / 4` of the result.
 #[inline(always)]
 fn reduce16(v: [__m512; 16]) -> [f32; 16] {
-    // SAFETY: register-only shuffles and adds of AVX-512F (enabled for this module), and one
-    // unaligned store into a local array of 16 floats.
+    // SAFETY: register-only shuffles and adds of AVX-512F (present wherever this module
+    // runs), and one unaligned store into a local array of 16 floats.
     unsafe {
         // Lane i + lane i+8: [a.lo + a.hi | b.lo + b.hi].
         let l1: [__m512; 8] = core::array::from_fn(|k| {
@@ -90,7 +92,7 @@ pub(crate) fn dot_tile<E: Elem, const MR: usize, const NR: usize>(
 ) -> [[f32; NR]; MR] {
     let len = checked_len(&w, &xs, E::SIZE);
     let blocks = len / 16;
-    // SAFETY: a register constant (AVX-512F, enabled for this module).
+    // SAFETY: a register constant (AVX-512F, present wherever this module runs).
     let mut acc = [[unsafe { _mm512_setzero_ps() }; NR]; MR];
     for b in 0..blocks {
         // SAFETY: `b < len / 16`, so elements `16b..16b+16` are inside every `x` row (each

@@ -1,19 +1,101 @@
-//! Explicit x86_64 SIMD kernels (`core::arch`), compiled only when the build enables their
-//! target features (see `nn::kernel` for which one a build runs). The `unsafe` of the crate
-//! lives here: raw-pointer vector loads after one bounds check per call.
+//! Explicit x86_64 SIMD kernels (`core::arch`), compiled on every x86_64 build and run where
+//! the CPU has their features (`nn::kernel_path`): each path's [`Kernels`] is only named inside
+//! `nn::kernel::multiversion!`'s `#[target_feature]` copies, after the dispatch checked the
+//! CPU, and in the tests behind `KernelPath::is_available`. The `unsafe` of the crate lives
+//! here: raw-pointer vector loads after one bounds check per call.
 #![allow(unsafe_code)]
 
-#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod avx2;
+#[cfg(target_arch = "x86_64")]
 pub(crate) mod avx512;
 
-#[cfg(all(
-    target_arch = "x86_64",
-    target_feature = "avx2",
-    target_feature = "fma",
-    target_feature = "f16c",
-    not(target_feature = "avx512f")
-))]
-pub(crate) mod avx2;
+#[cfg(target_arch = "x86_64")]
+pub(crate) use paths::{Avx2, Avx512, Avx512Vnni};
+
+#[cfg(target_arch = "x86_64")]
+mod paths {
+    use crate::nn::elem::Elem;
+    use crate::nn::kernel::{KernelPath, Kernels};
+    use crate::nn::q8::dot as q8;
+
+    /// AVX2 + FMA + F16C: 8 f32 lanes, a 4 x 2 convolution tile (16 registers hold 8
+    /// accumulators, 2 patch vectors and a weight vector); q8 widens to `i16` for `vpmaddwd`.
+    pub(crate) struct Avx2;
+    /// AVX-512 F + BW: 16 f32 lanes, 4 x 4 tiles; q8 widens to `i16` for `vpmaddwd`.
+    pub(crate) struct Avx512;
+    /// AVX-512 with VNNI: as [`Avx512`], q8 `u8 x i8` by `vpdpbusd`, `i16` by `vpdpwssd`.
+    pub(crate) struct Avx512Vnni;
+
+    impl Kernels for Avx2 {
+        const PATH: KernelPath = KernelPath::Avx2;
+        const CONV_NR: usize = 2;
+        #[inline(always)]
+        fn dot_tile<E: Elem, const PL: usize, const MR: usize, const NR: usize>(
+            w: [&[u8]; MR],
+            xs: [&[f32]; NR],
+        ) -> [[f32; NR]; MR] {
+            super::avx2::dot_tile::<E, MR, NR>(w, xs)
+        }
+        #[inline(always)]
+        fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
+            q8::avx2::dot_rows(w, x)
+        }
+        #[inline(always)]
+        fn dot_u8_tile<const MR: usize, const NR: usize>(
+            w: [&[i8]; MR],
+            x: [&[u8]; NR],
+        ) -> [[i32; NR]; MR] {
+            q8::avx2::dot_u8_tile(w, x)
+        }
+    }
+
+    impl Kernels for Avx512 {
+        const PATH: KernelPath = KernelPath::Avx512;
+        const CONV_NR: usize = 4;
+        #[inline(always)]
+        fn dot_tile<E: Elem, const PL: usize, const MR: usize, const NR: usize>(
+            w: [&[u8]; MR],
+            xs: [&[f32]; NR],
+        ) -> [[f32; NR]; MR] {
+            super::avx512::dot_tile::<E, MR, NR>(w, xs)
+        }
+        #[inline(always)]
+        fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
+            q8::avx512::dot_rows::<false, R>(w, x)
+        }
+        #[inline(always)]
+        fn dot_u8_tile<const MR: usize, const NR: usize>(
+            w: [&[i8]; MR],
+            x: [&[u8]; NR],
+        ) -> [[i32; NR]; MR] {
+            q8::avx512::dot_u8_tile::<false, MR, NR>(w, x)
+        }
+    }
+
+    impl Kernels for Avx512Vnni {
+        const PATH: KernelPath = KernelPath::Avx512Vnni;
+        const CONV_NR: usize = 4;
+        #[inline(always)]
+        fn dot_tile<E: Elem, const PL: usize, const MR: usize, const NR: usize>(
+            w: [&[u8]; MR],
+            xs: [&[f32]; NR],
+        ) -> [[f32; NR]; MR] {
+            super::avx512::dot_tile::<E, MR, NR>(w, xs)
+        }
+        #[inline(always)]
+        fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R] {
+            q8::avx512::dot_rows::<true, R>(w, x)
+        }
+        #[inline(always)]
+        fn dot_u8_tile<const MR: usize, const NR: usize>(
+            w: [&[i8]; MR],
+            x: [&[u8]; NR],
+        ) -> [[i32; NR]; MR] {
+            q8::avx512::dot_u8_tile::<true, MR, NR>(w, x)
+        }
+    }
+}
 
 /// The length every row of a tile has, after checking that each weight row holds `len`
 /// elements of `size` bytes and each `x` row `len` floats (a layer bug, not a file error:
