@@ -21,9 +21,9 @@
 mod common;
 
 use cawm_core::agent::{Agent, workspace_len_for};
+use cawm_core::env::{NUM_ACTIONS, OBS_LEN, Observation};
 use cawm_core::model::{ModelArch, Preset, Variant};
 use cawm_core::weights::Precision;
-use cawm_core::env::{NUM_ACTIONS, OBS_LEN, Observation};
 use cawm_core::weights::Weights;
 use std::hint::black_box;
 use std::path::PathBuf;

@@ -219,7 +219,7 @@ pub fn with_kernel_path<R>(
 #[allow(unsafe_code)]
 fn detect() -> KernelPath {
     use core::arch::x86_64::{__cpuid, __cpuid_count, _xgetbv};
-    let bit = |reg: u32, b: u32| reg >> b & 1 == 1;
+    let bit = |reg: u32, b: u32| (reg >> b) & 1 == 1;
     // Leaf 7 is read only when leaf 0 reports it.
     let l1 = __cpuid(1);
     if __cpuid(0).eax < 7 {
