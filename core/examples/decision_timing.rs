@@ -17,7 +17,6 @@
 //! `kernel_path=P p50_us=.. min_us=.. p99_us=..`.
 
 #[path = "../tests/common/mod.rs"]
-#[allow(dead_code)]
 mod common;
 
 use cawm_core::agent::{Agent, workspace_len_for};
