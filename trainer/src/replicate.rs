@@ -5,12 +5,32 @@
 //! results/
 //!   runs/{variant}-s{seed}/      one run folder per cell of the grid (`cawm-train train`)
 //!   runs/{variant}-s{seed}.log   its stdout and stderr
-//!   summary.md, summary.csv, summary.json   final success and mean steps per variant: mean and
-//!                                95% CI over seeds (t distribution), references, every failure
+//!   summary.md, summary.csv, summary.json   final success, mean steps and success AUC per
+//!                                variant: mean and 95% CI over seeds (t distribution),
+//!                                paired differences per seed, references, every failure
 //!   curves.png                   learning curves of all variants with CI bands (Figure 1.d)
-//!   final.png                    final success and mean steps per variant (Figure 1.c)
+//!   final.png                    final success, mean steps and AUC per variant (Figure 1.c)
 //!   context.png                  context quality (probe accuracy, NMI, prototypes in use)
 //! ```
+//!
+//! Sample efficiency. Final success hides how fast a variant learns, so every finished run also
+//! gets the area under its evaluation success curve, [`success_auc`]: the unweighted mean of its
+//! evaluations, x-axis training episodes, namely every periodic evaluation in `metrics.csv`
+//! (`eval/success_rate`, every `eval_every_episodes`; 200 makes a 4000-episode curve of 20
+//! points) and the final one, which replaces the last periodic one when both are of the same
+//! agent. The names, in `summary.json`:
+//! - per run (`runs[]`): `auc` (`null` without a periodic evaluation) and `auc_evals`;
+//! - per variant (`variants[]`): `auc_mean`, `auc_ci95` (95% CI half-width, t distribution over
+//!   seeds, as `success_ci95`) and `auc_runs` (the runs they are over);
+//! - `paired[]`: for every variant but byol, `variant - byol` on the same seed
+//!   ([`paired_difference`]): `pairs`, `success_diff_mean`, `success_diff_ci95`, `auc_pairs`,
+//!   `auc_diff_mean`, `auc_diff_ci95`, and `per_seed[]` (`seed`, `success`, `auc`).
+//!
+//! `summary.csv` has `auc_runs,auc_mean,auc_ci95` columns and one `VARIANT - byol (paired)` row
+//! per difference (`runs` = pairs, `success_*` and `auc_*` = the differences). A run without a
+//! periodic evaluation (e.g. made with `eval_every_episodes` above its length) has no AUC; the
+//! summary names it, and a variant's AUC over fewer runs than its final success says so. AUCs
+//! compare only between runs of the same cadence and length (one grid).
 //!
 //! Resumable: a run folder with a `final_eval.json` is finished and skipped; one with a
 //! `config.toml` but no final evaluation was interrupted and goes on with `--resume`; any other
@@ -232,6 +252,14 @@ pub struct RunOutcome {
     pub success_rate: Option<f64>,
     /// Final mean steps (finished runs).
     pub mean_steps: Option<f64>,
+    /// Area under the evaluation success curve ([`success_auc`]); `None` for a failed run and
+    /// for a finished one whose `metrics.csv` has no periodic evaluation (a run made before
+    /// the summaries had AUC reads the same: its `metrics.csv` is read again).
+    #[serde(default)]
+    pub auc: Option<f64>,
+    /// How many evaluations `auc` averages.
+    #[serde(default)]
+    pub auc_evals: usize,
     /// How the context encoder started (cawm).
     pub context_init: Option<String>,
     /// Why it failed (exit status and the end of its log).
@@ -269,6 +297,139 @@ pub fn t975(df: usize) -> f64 {
         0 => f64::NAN,
         1..=30 => T[df - 1],
         _ => 1.96 + (2.042 - 1.96) * 30.0 / df as f64,
+    }
+}
+
+/// `(episode, success rate)` of every periodic evaluation in a run's `metrics.csv` (its
+/// `episode` and `eval/success_rate` columns; rows with a missing or unparsable value are left
+/// out).
+fn periodic_success(cols: &Columns) -> Vec<(f64, f64)> {
+    let (Some(x), Some(y)) = (cols.get("episode"), cols.get("eval/success_rate")) else {
+        return Vec::new();
+    };
+    x.iter()
+        .zip(y)
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .map(|(&x, &y)| (x, y))
+        .collect()
+}
+
+/// Area under one run's evaluation success curve, as the mean of its evaluations, and how
+/// many it averages; `None` without a periodic evaluation.
+///
+/// The evaluations that count: every periodic one (`periodic`, `(episodes trained, success)`
+/// from `metrics.csv`, one every `eval_every_episodes` training episodes, taken at the first
+/// PPO-update boundary past each multiple), and the final one (`final_eval`, `(episodes
+/// trained, success)` from `final_eval.json`, >= 50 starts per task). The final evaluation is
+/// of the same agent as the last periodic one when both sit at the same episode count (a run
+/// whose length is a multiple of the cadence): then it replaces that one (the same agent, more
+/// starts), so no agent counts twice; otherwise it is one more point. The mean is unweighted:
+/// the points are evenly spaced in training episodes (to within one update), so it is the area
+/// under the step curve over episodes divided by the span, in [0, 1], comparable between runs
+/// of the same cadence and length only.
+///
+/// # Example
+///
+/// Periodic `(200, 0.1), (400, 0.3), (600, 0.5)`, final `(600, 0.6)`: the final replaces the
+/// last, `(0.1 + 0.3 + 0.6) / 3 = 0.3333` over 3. Final `(700, 0.6)` instead: one more point,
+/// `(0.1 + 0.3 + 0.5 + 0.6) / 4 = 0.375` over 4.
+pub fn success_auc(periodic: &[(f64, f64)], final_eval: (f64, f64)) -> Option<(f64, usize)> {
+    let (&(last_x, _), earlier) = periodic.split_last()?;
+    let mut values: Vec<f64> = earlier.iter().map(|p| p.1).collect();
+    if final_eval.0 > last_x {
+        values.push(periodic[periodic.len() - 1].1);
+    }
+    values.push(final_eval.1);
+    Some((values.iter().sum::<f64>() / values.len() as f64, values.len()))
+}
+
+/// One seed's difference `variant - baseline` (same seed): final success, and AUC where both
+/// runs have one.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SeedDifference {
+    /// The seed.
+    pub seed: u64,
+    /// Final success rate of the variant minus that of the baseline.
+    pub success: f64,
+    /// AUC of the variant minus that of the baseline (`None` if either has none).
+    pub auc: Option<f64>,
+}
+
+/// The paired differences `variant - baseline` over the seeds where both finished.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PairedDifference {
+    /// The variant.
+    pub variant: String,
+    /// The baseline it is compared with (`byol`).
+    pub baseline: String,
+    /// Seeds with both runs finished (the final-success statistics are over these).
+    pub pairs: usize,
+    /// Mean over seeds of the final-success difference.
+    pub success_diff_mean: Option<f64>,
+    /// Its 95% CI half-width (t distribution, `pairs - 1` degrees of freedom; `None` below 2).
+    pub success_diff_ci95: Option<f64>,
+    /// Seeds where both runs have an AUC (the AUC statistics are over these).
+    pub auc_pairs: usize,
+    /// Mean over seeds of the AUC difference.
+    pub auc_diff_mean: Option<f64>,
+    /// Its 95% CI half-width.
+    pub auc_diff_ci95: Option<f64>,
+    /// The difference of every seed.
+    pub per_seed: Vec<SeedDifference>,
+}
+
+/// The paired differences `variant - baseline` of `outcomes`: each seed that finished in both
+/// gives one difference (a seed that failed in either is left out, not imputed), and the mean
+/// and 95% CI are over those differences (a paired t interval, narrower than the two variants'
+/// CIs whenever the seeds share luck).
+///
+/// # Example
+///
+/// Variant successes `0.5, 0.6, 0.7` and baseline `0.4, 0.4, 0.6` on seeds 0, 1, 2: differences
+/// `0.1, 0.2, 0.1`, mean `0.1333`, sample sd `sqrt((2 * 0.0333^2 + 0.0667^2) / 2) = 0.05774`,
+/// half-width `4.303 * 0.05774 / sqrt(3) = 4.303 / 30 = 0.1434`.
+pub fn paired_difference(
+    outcomes: &[RunOutcome],
+    variant: &str,
+    baseline: &str,
+) -> PairedDifference {
+    let finished = |v: &str, seed: u64| {
+        outcomes
+            .iter()
+            .find(|o| o.variant == v && o.seed == seed && o.success_rate.is_some())
+    };
+    let mut seeds: Vec<u64> = outcomes
+        .iter()
+        .filter(|o| o.variant == variant)
+        .map(|o| o.seed)
+        .collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    let per_seed: Vec<SeedDifference> = seeds
+        .into_iter()
+        .filter_map(|seed| {
+            let (a, b) = (finished(variant, seed)?, finished(baseline, seed)?);
+            Some(SeedDifference {
+                seed,
+                success: a.success_rate? - b.success_rate?,
+                auc: a.auc.zip(b.auc).map(|(x, y)| x - y),
+            })
+        })
+        .collect();
+    let s: Vec<f64> = per_seed.iter().map(|d| d.success).collect();
+    let a: Vec<f64> = per_seed.iter().filter_map(|d| d.auc).collect();
+    let (sm, sc) = mean_ci95(&s);
+    let (am, ac) = mean_ci95(&a);
+    PairedDifference {
+        variant: variant.into(),
+        baseline: baseline.into(),
+        pairs: s.len(),
+        success_diff_mean: (!s.is_empty()).then_some(sm),
+        success_diff_ci95: sc,
+        auc_pairs: a.len(),
+        auc_diff_mean: (!a.is_empty()).then_some(am),
+        auc_diff_ci95: ac,
+        per_seed,
     }
 }
 
@@ -392,6 +553,8 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
             status: status.into(),
             success_rate: None,
             mean_steps: None,
+            auc: None,
+            auc_evals: 0,
             context_init: None,
             error,
         };
@@ -455,6 +618,8 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
                             status: "failed".into(),
                             success_rate: None,
                             mean_steps: None,
+                            auc: None,
+                            auc_evals: 0,
                             context_init: None,
                             error: Some(e),
                         },
@@ -485,6 +650,8 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
                             status: "failed".into(),
                             success_rate: None,
                             mean_steps: None,
+                            auc: None,
+                            auc_evals: 0,
                             context_init: None,
                             error: Some(format!("{status}: {}", log_tail(&r.spec.log(&args.out)))),
                         }
@@ -513,22 +680,34 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
 }
 
 fn finished(spec: &RunSpec, out: &Path, status: &str) -> RunOutcome {
-    match read_final(&spec.dir(out)) {
-        Some(f) => RunOutcome {
-            variant: spec.variant.clone(),
-            seed: spec.seed,
-            status: status.into(),
-            success_rate: Some(f.success_rate),
-            mean_steps: Some(f.mean_steps),
-            context_init: f.context_init,
-            error: None,
-        },
+    let dir = spec.dir(out);
+    match read_final(&dir) {
+        Some(f) => {
+            let periodic = read_metrics(&dir.join("metrics.csv"))
+                .map(|c| periodic_success(&c))
+                .unwrap_or_default();
+            let fin = (f.episodes_trained as f64, f.success_rate);
+            let auc = success_auc(&periodic, fin);
+            RunOutcome {
+                variant: spec.variant.clone(),
+                seed: spec.seed,
+                status: status.into(),
+                success_rate: Some(f.success_rate),
+                mean_steps: Some(f.mean_steps),
+                auc: auc.map(|a| a.0),
+                auc_evals: auc.map_or(0, |a| a.1),
+                context_init: f.context_init,
+                error: None,
+            }
+        }
         None => RunOutcome {
             variant: spec.variant.clone(),
             seed: spec.seed,
             status: "failed".into(),
             success_rate: None,
             mean_steps: None,
+            auc: None,
+            auc_evals: 0,
             context_init: None,
             error: Some("exited without a readable final_eval.json".into()),
         },
@@ -552,6 +731,16 @@ pub struct VariantSummary {
     pub steps_mean: Option<f64>,
     /// 95% CI half-width of the mean steps.
     pub steps_ci95: Option<f64>,
+    /// Finished runs with an AUC (the AUC statistics are over these; fewer than `runs` when
+    /// some runs have no periodic evaluation).
+    #[serde(default)]
+    pub auc_runs: usize,
+    /// Mean over seeds of the area under the evaluation success curve ([`success_auc`]).
+    #[serde(default)]
+    pub auc_mean: Option<f64>,
+    /// 95% CI half-width of the AUC (t distribution, `auc_runs - 1` degrees of freedom).
+    #[serde(default)]
+    pub auc_ci95: Option<f64>,
     /// How the context encoder started (cawm), from the runs.
     pub context_init: Option<String>,
 }
@@ -576,8 +765,27 @@ pub struct Summary {
     pub random_mean_steps: Option<f64>,
     /// See `random_success_rate`.
     pub optimal_mean_steps: Option<f64>,
+    /// Paired differences per seed, `variant - byol` for every other variant asked (empty
+    /// when byol was not asked).
+    #[serde(default)]
+    pub paired: Vec<PairedDifference>,
     /// Every run.
     pub runs: Vec<RunOutcome>,
+}
+
+/// The paired baseline: every variant is compared with the same-seed run of this one.
+pub const BASELINE: &str = "byol";
+
+/// `variant - byol` for every asked variant but byol, in the order asked; empty without byol.
+fn paired_section(variants: &[String], outcomes: &[RunOutcome]) -> Vec<PairedDifference> {
+    if !variants.iter().any(|v| v == BASELINE) {
+        return Vec::new();
+    }
+    variants
+        .iter()
+        .filter(|v| *v != BASELINE)
+        .map(|v| paired_difference(outcomes, v, BASELINE))
+        .collect()
 }
 
 fn ci(x: Option<f64>) -> String {
@@ -600,6 +808,8 @@ pub fn write_summary(args: &ReplicateArgs, outcomes: &[RunOutcome]) -> Result<()
         let m: Vec<f64> = ok.iter().filter_map(|o| o.mean_steps).collect();
         let (success_mean, success_ci95) = mean_ci95(&s);
         let (steps_mean, steps_ci95) = mean_ci95(&m);
+        let a: Vec<f64> = ok.iter().filter_map(|o| o.auc).collect();
+        let (auc_mean, auc_ci95) = mean_ci95(&a);
         let some = |m: f64| (!ok.is_empty()).then_some(m);
         variants.push(VariantSummary {
             variant: v.clone(),
@@ -609,6 +819,9 @@ pub fn write_summary(args: &ReplicateArgs, outcomes: &[RunOutcome]) -> Result<()
             success_ci95,
             steps_mean: some(steps_mean),
             steps_ci95,
+            auc_runs: a.len(),
+            auc_mean: (!a.is_empty()).then_some(auc_mean),
+            auc_ci95,
             context_init: ok.iter().find_map(|o| o.context_init.clone()),
         });
     }
@@ -634,6 +847,7 @@ pub fn write_summary(args: &ReplicateArgs, outcomes: &[RunOutcome]) -> Result<()
         random_success_rate: refs.as_ref().map(|r| r.random_success_rate),
         random_mean_steps: refs.as_ref().map(|r| r.random_mean_steps),
         optimal_mean_steps: refs.as_ref().map(|r| r.optimal_mean_steps),
+        paired: paired_section(&args.variants, outcomes),
         runs: outcomes.to_vec(),
     };
     let out = &args.out;
@@ -646,27 +860,47 @@ pub fn write_summary(args: &ReplicateArgs, outcomes: &[RunOutcome]) -> Result<()
 }
 
 fn summary_csv(s: &Summary) -> String {
-    let mut t =
-        String::from("variant,runs,failed,success_mean,success_ci95,steps_mean,steps_ci95\n");
+    let mut t = String::from(
+        "variant,runs,failed,success_mean,success_ci95,steps_mean,steps_ci95,auc_runs,auc_mean,auc_ci95\n",
+    );
     let o = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v}"));
     for v in &s.variants {
         t.push_str(&format!(
-            "{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{}\n",
             v.variant,
             v.runs,
             v.failed,
             o(v.success_mean),
             o(v.success_ci95),
             o(v.steps_mean),
-            o(v.steps_ci95)
+            o(v.steps_ci95),
+            v.auc_runs,
+            o(v.auc_mean),
+            o(v.auc_ci95)
         ));
     }
     t.push_str(&format!(
-        "random policy,,,{},,{},\n",
+        "random policy,,,{},,{},,,,\n",
         o(s.random_success_rate),
         o(s.random_mean_steps)
     ));
-    t.push_str(&format!("known target,,,1,,{},\n", o(s.optimal_mean_steps)));
+    t.push_str(&format!(
+        "known target,,,1,,{},,,,\n",
+        o(s.optimal_mean_steps)
+    ));
+    for p in &s.paired {
+        t.push_str(&format!(
+            "{} - {} (paired),{},,{},{},,,{},{},{}\n",
+            p.variant,
+            p.baseline,
+            p.pairs,
+            o(p.success_diff_mean),
+            o(p.success_diff_ci95),
+            p.auc_pairs,
+            o(p.auc_diff_mean),
+            o(p.auc_diff_ci95)
+        ));
+    }
     t
 }
 
@@ -686,30 +920,73 @@ fn summary_md(s: &Summary) -> String {
             s.overrides.join("`, `")
         ));
     }
-    t.push_str("Final evaluation (>= 50 fixed starts per task); mean over seeds +- 95% CI (t distribution).\n\n");
-    t.push_str("| variant | runs | failed | final success | mean steps | context encoder |\n");
-    t.push_str("|---|---:|---:|---:|---:|---|\n");
+    t.push_str("Final evaluation (>= 50 fixed starts per task); mean over seeds +- 95% CI (t distribution). \
+        AUC: the area under the evaluation success curve, the mean of a run's evaluations (every periodic one, \
+        the final one replacing the last periodic one when they are of the same agent), then mean over seeds.\n\n");
+    t.push_str(
+        "| variant | runs | failed | final success | mean steps | success AUC | context encoder |\n",
+    );
+    t.push_str("|---|---:|---:|---:|---:|---:|---|\n");
     let pm = |m: Option<f64>, c: Option<f64>| match m {
         None => "n/a".to_string(),
         Some(m) => format!("{m:.3} +- {}", ci(c)),
     };
     for v in &s.variants {
+        // An AUC over fewer runs than the final success says so.
+        let partial = if v.auc_runs < v.runs {
+            format!(" ({} of {} runs)", v.auc_runs, v.runs)
+        } else {
+            String::new()
+        };
         t.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {}{partial} | {} |\n",
             v.variant,
             v.runs,
             v.failed,
             pm(v.success_mean, v.success_ci95),
             pm(v.steps_mean, v.steps_ci95),
+            pm(v.auc_mean, v.auc_ci95),
             v.context_init.as_deref().unwrap_or("-")
         ));
     }
     t.push_str(&format!(
-        "| random policy | | | {} | {} | |\n| known target | | | 1 | {} | |\n",
+        "| random policy | | | {} | {} | | |\n| known target | | | 1 | {} | | |\n",
         ci(s.random_success_rate),
         ci(s.random_mean_steps),
         ci(s.optimal_mean_steps)
     ));
+    let no_auc: Vec<String> = s
+        .runs
+        .iter()
+        .filter(|o| o.success_rate.is_some() && o.auc.is_none())
+        .map(|o| format!("{} seed {}", o.variant, o.seed))
+        .collect();
+    if !no_auc.is_empty() {
+        t.push_str(&format!(
+            "\nNo AUC (no periodic evaluation in the run's metrics.csv: a run without one, or \
+             `eval_every_episodes` above its length): {}.\n",
+            no_auc.join(", ")
+        ));
+    }
+    if !s.paired.is_empty() {
+        t.push_str(
+            "\n## Paired differences (same seed)\n\nEach seed finished in both variants gives one \
+             difference; mean over seeds +- 95% CI (t distribution).\n\n\
+             | difference | seeds | final success | seeds with AUC | success AUC |\n\
+             |---|---:|---:|---:|---:|\n",
+        );
+        for p in &s.paired {
+            t.push_str(&format!(
+                "| {} - {} | {} | {} | {} | {} |\n",
+                p.variant,
+                p.baseline,
+                p.pairs,
+                pm(p.success_diff_mean, p.success_diff_ci95),
+                p.auc_pairs,
+                pm(p.auc_diff_mean, p.auc_diff_ci95)
+            ));
+        }
+    }
     let failed: Vec<&RunOutcome> = s.runs.iter().filter(|o| o.status == "failed").collect();
     if !failed.is_empty() {
         t.push_str("\n## Failed runs\n\n");
@@ -722,15 +999,17 @@ fn summary_md(s: &Summary) -> String {
             ));
         }
     }
-    t.push_str("\n## Runs\n\n| variant | seed | status | final success | mean steps |\n|---|---:|---|---:|---:|\n");
+    t.push_str("\n## Runs\n\n| variant | seed | status | final success | mean steps | success AUC (evaluations) |\n|---|---:|---|---:|---:|---:|\n");
     for o in &s.runs {
         t.push_str(&format!(
-            "| {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} |\n",
             o.variant,
             o.seed,
             o.status,
             ci(o.success_rate),
-            o.mean_steps.map_or("n/a".into(), |v| format!("{v:.2}"))
+            o.mean_steps.map_or("n/a".into(), |v| format!("{v:.2}")),
+            o.auc
+                .map_or("n/a".into(), |a| format!("{a:.3} ({})", o.auc_evals))
         ));
     }
     t
@@ -893,6 +1172,13 @@ fn draw_figures(args: &ReplicateArgs, s: &Summary) -> Result<(), ReplicateError>
                 bars: bars(&|v| (v.steps_mean, v.steps_ci95)),
                 references: refs(s.random_mean_steps, s.optimal_mean_steps),
             },
+            crate::plot::BarPanel {
+                title: "success AUC (mean of the evaluations)".into(),
+                y_label: "success rate".into(),
+                y_range: (0.0, 1.05),
+                bars: bars(&|v| (v.auc_mean, v.auc_ci95)),
+                references: refs(s.random_success_rate, None),
+            },
         ],
     )?;
     let prototypes = series("context/prototypes_used");
@@ -996,6 +1282,163 @@ mod tests {
         let err = run(&a, &mut std::io::sink()).unwrap_err().to_string();
         assert!(err.contains("bayol is not a variant"), "{err}");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Hand computation in [`success_auc`]'s doc.
+    #[test]
+    fn the_auc_is_the_mean_of_the_evaluations_with_the_final_replacing_its_twin() {
+        let periodic = [(200.0, 0.1), (400.0, 0.3), (600.0, 0.5)];
+        let (a, n) = success_auc(&periodic, (600.0, 0.6)).unwrap();
+        assert!((a - 1.0 / 3.0).abs() < 1e-12 && n == 3, "{a} {n}");
+        let (a, n) = success_auc(&periodic, (700.0, 0.6)).unwrap();
+        assert!((a - 0.375).abs() < 1e-12 && n == 4, "{a} {n}");
+        // A lone final evaluation is not a curve.
+        assert_eq!(success_auc(&[], (600.0, 0.6)), None);
+    }
+
+    fn outcome(variant: &str, seed: u64, success: Option<f64>, auc: Option<f64>) -> RunOutcome {
+        RunOutcome {
+            variant: variant.into(),
+            seed,
+            status: if success.is_some() { "finished" } else { "failed" }.into(),
+            success_rate: success,
+            mean_steps: success.map(|s| 25.0 * (1.0 - s)),
+            auc,
+            auc_evals: if auc.is_some() { 20 } else { 0 },
+            context_init: None,
+            error: None,
+        }
+    }
+
+    /// Hand computation in [`paired_difference`]'s doc; seed 3 failed in byol and seed 2 has
+    /// no cawm AUC.
+    #[test]
+    fn paired_differences_pair_seeds_and_skip_what_one_side_lacks() {
+        let runs = [
+            outcome("cawm", 0, Some(0.5), Some(0.30)),
+            outcome("cawm", 1, Some(0.6), Some(0.45)),
+            outcome("cawm", 2, Some(0.7), None),
+            outcome("cawm", 3, Some(0.9), Some(0.9)),
+            outcome("byol", 0, Some(0.4), Some(0.20)),
+            outcome("byol", 1, Some(0.4), Some(0.25)),
+            outcome("byol", 2, Some(0.6), Some(0.40)),
+            outcome("byol", 3, None, None),
+        ];
+        let p = paired_difference(&runs, "cawm", "byol");
+        assert_eq!(p.pairs, 3);
+        assert!((p.success_diff_mean.unwrap() - 0.4 / 3.0).abs() < 1e-12);
+        assert!((p.success_diff_ci95.unwrap() - 4.303 / 30.0).abs() < 1e-9);
+        // AUC: seeds 0 and 1, differences 0.10 and 0.20: mean 0.15, sd 0.0707,
+        // half-width 12.706 * 0.0707 / sqrt(2) = 12.706 * 0.05 = 0.6353.
+        assert_eq!(p.auc_pairs, 2);
+        assert!((p.auc_diff_mean.unwrap() - 0.15).abs() < 1e-12);
+        assert!((p.auc_diff_ci95.unwrap() - 12.706 * 0.05).abs() < 1e-9);
+        assert_eq!(p.per_seed.iter().map(|d| d.seed).collect::<Vec<_>>(), [0, 1, 2]);
+        assert_eq!(p.per_seed[2].auc, None);
+        let variants: Vec<String> = ["cawm", "byol", "oracle"].map(String::from).to_vec();
+        let section = paired_section(&variants, &runs);
+        assert_eq!(section.len(), 2);
+        assert_eq!((section[1].variant.as_str(), section[1].pairs), ("oracle", 0));
+        assert_eq!(section[1].success_diff_mean, None);
+        assert!(paired_section(&variants[..1], &runs).is_empty());
+    }
+
+    /// A finished run folder as `train` leaves it: config, final evaluation, and (unless
+    /// `periodic` is empty) a metrics.csv with those `(episode, success)` rows.
+    fn fake_run(a: &ReplicateArgs, spec: &RunSpec, success: f64, periodic: &[(f64, f64)]) {
+        let dir = spec.dir(&a.out);
+        std::fs::create_dir_all(&dir).unwrap();
+        let cfg = expected_config(a, spec).unwrap();
+        std::fs::write(dir.join("config.toml"), cfg.to_toml()).unwrap();
+        let fin = FinalEval {
+            episodes_trained: a.episodes,
+            env_steps: 100,
+            episodes: 50,
+            success_rate: success,
+            mean_steps: 25.0 * (1.0 - success),
+            starts_per_task: 50,
+            per_task: Vec::new(),
+            references: crate::evaluate::References {
+                per_task: Vec::new(),
+                random_success_rate: 0.1,
+                random_mean_steps: 23.5,
+                optimal_mean_steps: 3.5,
+            },
+            context_init: None,
+        };
+        std::fs::write(
+            dir.join("final_eval.json"),
+            serde_json::to_string(&fin).unwrap(),
+        )
+        .unwrap();
+        if !periodic.is_empty() {
+            let rows: Vec<crate::run::MetricsRow> = periodic
+                .iter()
+                .map(|&(x, y)| {
+                    vec![
+                        ("episode".to_string(), x),
+                        ("eval/success_rate".to_string(), y),
+                        ("eval/mean_steps".to_string(), 25.0 * (1.0 - y)),
+                    ]
+                })
+                .collect();
+            crate::run::write_metrics_csv(&dir.join("metrics.csv"), &rows).unwrap();
+        }
+    }
+
+    #[test]
+    fn a_grid_with_runs_without_evaluations_summarizes_with_the_gaps_named() {
+        let d = tempfile::tempdir().unwrap();
+        let mut a = args(d.path());
+        a.variants = vec!["byol".into(), "noise".into()];
+        a.summary_only = true;
+        let spec = |v: &str, seed| RunSpec {
+            variant: v.into(),
+            seed,
+        };
+        // episodes = 16: byol seed 0 evaluated at 8 and 16 (the final replaces the 16),
+        // byol seed 1 never (an older run, or eval_every_episodes above its length).
+        fake_run(&a, &spec("byol", 0), 0.5, &[(8.0, 0.1), (16.0, 0.4)]);
+        fake_run(&a, &spec("byol", 1), 0.6, &[]);
+        fake_run(&a, &spec("noise", 0), 0.2, &[(8.0, 0.1), (16.0, 0.1)]);
+        fake_run(&a, &spec("noise", 1), 0.3, &[(8.0, 0.0), (16.0, 0.3)]);
+        let outcomes = run(&a, &mut Vec::new()).unwrap();
+        assert!(outcomes.iter().all(|o| o.status == "skipped"), "{outcomes:?}");
+        let json: Summary =
+            serde_json::from_str(&std::fs::read_to_string(d.path().join("summary.json")).unwrap())
+                .unwrap();
+        let byol = &json.variants[0];
+        // (0.1 + 0.5) / 2 = 0.3 over 1 run: no CI.
+        assert_eq!((byol.runs, byol.auc_runs), (2, 1));
+        assert!((byol.auc_mean.unwrap() - 0.3).abs() < 1e-12);
+        assert_eq!(byol.auc_ci95, None);
+        // noise: (0.1 + 0.2) / 2 = 0.15 and (0.0 + 0.3) / 2 = 0.15.
+        assert!((json.variants[1].auc_mean.unwrap() - 0.15).abs() < 1e-12);
+        assert_eq!(json.variants[1].auc_ci95, Some(0.0));
+        let p = &json.paired[0];
+        assert_eq!((p.variant.as_str(), p.pairs, p.auc_pairs), ("noise", 2, 1));
+        // Same-seed final differences: 0.2 - 0.5 and 0.3 - 0.6, both -0.3.
+        assert!((p.success_diff_mean.unwrap() + 0.3).abs() < 1e-12);
+        assert!((p.auc_diff_mean.unwrap() + 0.15).abs() < 1e-12);
+        let md = std::fs::read_to_string(d.path().join("summary.md")).unwrap();
+        assert!(md.contains("(1 of 2 runs)"), "{md}");
+        assert!(md.contains("No AUC") && md.contains("byol seed 1"), "{md}");
+        assert!(md.contains("| noise - byol | 2 |"), "{md}");
+        let csv = std::fs::read_to_string(d.path().join("summary.csv")).unwrap();
+        assert!(csv.lines().next().unwrap().ends_with(",auc_runs,auc_mean,auc_ci95"));
+        assert!(csv.contains("\nnoise - byol (paired),2,,"), "{csv}");
+        // A summary.json written before the AUC fields still reads.
+        let mut old: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.path().join("summary.json")).unwrap())
+                .unwrap();
+        old.as_object_mut().unwrap().remove("paired");
+        for v in old["variants"].as_array_mut().unwrap() {
+            for k in ["auc_runs", "auc_mean", "auc_ci95"] {
+                v.as_object_mut().unwrap().remove(k);
+            }
+        }
+        let old: Summary = serde_json::from_value(old).unwrap();
+        assert_eq!(old.variants[0].auc_mean, None);
     }
 
     #[test]
