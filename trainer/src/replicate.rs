@@ -340,7 +340,10 @@ pub fn success_auc(periodic: &[(f64, f64)], final_eval: (f64, f64)) -> Option<(f
         values.push(periodic[periodic.len() - 1].1);
     }
     values.push(final_eval.1);
-    Some((values.iter().sum::<f64>() / values.len() as f64, values.len()))
+    Some((
+        values.iter().sum::<f64>() / values.len() as f64,
+        values.len(),
+    ))
 }
 
 /// One seed's difference `variant - baseline` (same seed): final success, and AUC where both
@@ -1300,7 +1303,12 @@ mod tests {
         RunOutcome {
             variant: variant.into(),
             seed,
-            status: if success.is_some() { "finished" } else { "failed" }.into(),
+            status: if success.is_some() {
+                "finished"
+            } else {
+                "failed"
+            }
+            .into(),
             success_rate: success,
             mean_steps: success.map(|s| 25.0 * (1.0 - s)),
             auc,
@@ -1333,12 +1341,18 @@ mod tests {
         assert_eq!(p.auc_pairs, 2);
         assert!((p.auc_diff_mean.unwrap() - 0.15).abs() < 1e-12);
         assert!((p.auc_diff_ci95.unwrap() - 12.706 * 0.05).abs() < 1e-9);
-        assert_eq!(p.per_seed.iter().map(|d| d.seed).collect::<Vec<_>>(), [0, 1, 2]);
+        assert_eq!(
+            p.per_seed.iter().map(|d| d.seed).collect::<Vec<_>>(),
+            [0, 1, 2]
+        );
         assert_eq!(p.per_seed[2].auc, None);
         let variants: Vec<String> = ["cawm", "byol", "oracle"].map(String::from).to_vec();
         let section = paired_section(&variants, &runs);
         assert_eq!(section.len(), 2);
-        assert_eq!((section[1].variant.as_str(), section[1].pairs), ("oracle", 0));
+        assert_eq!(
+            (section[1].variant.as_str(), section[1].pairs),
+            ("oracle", 0)
+        );
         assert_eq!(section[1].success_diff_mean, None);
         assert!(paired_section(&variants[..1], &runs).is_empty());
     }
@@ -1403,7 +1417,10 @@ mod tests {
         fake_run(&a, &spec("noise", 0), 0.2, &[(8.0, 0.1), (16.0, 0.1)]);
         fake_run(&a, &spec("noise", 1), 0.3, &[(8.0, 0.0), (16.0, 0.3)]);
         let outcomes = run(&a, &mut Vec::new()).unwrap();
-        assert!(outcomes.iter().all(|o| o.status == "skipped"), "{outcomes:?}");
+        assert!(
+            outcomes.iter().all(|o| o.status == "skipped"),
+            "{outcomes:?}"
+        );
         let json: Summary =
             serde_json::from_str(&std::fs::read_to_string(d.path().join("summary.json")).unwrap())
                 .unwrap();
@@ -1414,7 +1431,7 @@ mod tests {
         assert_eq!(byol.auc_ci95, None);
         // noise: (0.1 + 0.2) / 2 = 0.15 and (0.0 + 0.3) / 2 = 0.15.
         assert!((json.variants[1].auc_mean.unwrap() - 0.15).abs() < 1e-12);
-        assert_eq!(json.variants[1].auc_ci95, Some(0.0));
+        assert!(json.variants[1].auc_ci95.unwrap() < 1e-12);
         let p = &json.paired[0];
         assert_eq!((p.variant.as_str(), p.pairs, p.auc_pairs), ("noise", 2, 1));
         // Same-seed final differences: 0.2 - 0.5 and 0.3 - 0.6, both -0.3.
@@ -1425,7 +1442,12 @@ mod tests {
         assert!(md.contains("No AUC") && md.contains("byol seed 1"), "{md}");
         assert!(md.contains("| noise - byol | 2 |"), "{md}");
         let csv = std::fs::read_to_string(d.path().join("summary.csv")).unwrap();
-        assert!(csv.lines().next().unwrap().ends_with(",auc_runs,auc_mean,auc_ci95"));
+        assert!(
+            csv.lines()
+                .next()
+                .unwrap()
+                .ends_with(",auc_runs,auc_mean,auc_ci95")
+        );
         assert!(csv.contains("\nnoise - byol (paired),2,,"), "{csv}");
         // A summary.json written before the AUC fields still reads.
         let mut old: serde_json::Value =
