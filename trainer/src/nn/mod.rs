@@ -11,6 +11,7 @@
 pub mod action_embed;
 pub mod agent;
 pub mod context;
+pub mod efficientnet;
 pub mod ema;
 pub mod encoder;
 pub mod heads;
