@@ -318,7 +318,7 @@ impl EfficientNet {
 fn to_f32<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
-        .to_vec::<f32>()
+        .try_into_vec::<f32>()
         .expect("an f32 tensor")
 }
 
