@@ -23,7 +23,8 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use burn::optim::{AdamWConfig, GradientsParams, Optimizer};
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams};
 use burn::tensor::activation::log_softmax;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use cawm_core::assets::TaskSet;
@@ -124,12 +125,12 @@ fn linear_probe(
     let correct = pred
         .chunks_exact(classes)
         .zip(test_y)
-        .filter(|(row, &t)| {
+        .filter(|(row, t)| {
             let best = row
                 .iter()
                 .enumerate()
                 .fold((0, f32::MIN), |b, (i, &v)| if v > b.1 { (i, v) } else { b });
-            best.0 == t as usize
+            best.0 == **t as usize
         })
         .count();
     correct as f64 / m as f64
