@@ -118,7 +118,8 @@ pub fn read_manifest(path: &Path) -> Result<Vec<TaskSpec>, AssetError> {
         path: path.to_path_buf(),
         message,
     };
-    let file: ManifestFile = toml::from_str(&text).map_err(|e| malformed(e.to_string()))?;
+    let file: ManifestFile = toml::from_str(&text)
+        .map_err(|e| malformed(crate::excerpt::one_line(&e.to_string())))?;
     if file.version != MANIFEST_VERSION {
         return Err(malformed(std::format!(
             "version {} is not supported (this build reads version {MANIFEST_VERSION})",
@@ -169,16 +170,22 @@ pub fn read_manifest(path: &Path) -> Result<Vec<TaskSpec>, AssetError> {
     Ok(specs)
 }
 
-/// Decode one scene file into 1200x800 RGB bytes (row-major, HWC).
+/// Decode one scene file into 1200x800 RGB bytes (row-major, HWC). A truncated file is refused
+/// (the JPEG decoder alone would fill the missing rows with grey and report success).
 pub fn load_scene(path: &Path) -> Result<Vec<u8>, AssetError> {
     let bytes = std::fs::read(path).map_err(|source| AssetError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    let img = image::load_from_memory(&bytes).map_err(|e| AssetError::Decode {
+    let undecodable = |message: String| AssetError::Decode {
         path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+        message,
+    };
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        jpeg_is_whole(&bytes).map_err(undecodable)?;
+    }
+    let img = image::load_from_memory(&bytes)
+        .map_err(|e| undecodable(crate::excerpt::one_line(&e.to_string())))?;
     if img.width() != SCENE_WIDTH as u32 || img.height() != SCENE_HEIGHT as u32 {
         return Err(AssetError::SceneSize {
             path: path.to_path_buf(),
@@ -187,6 +194,63 @@ pub fn load_scene(path: &Path) -> Result<Vec<u8>, AssetError> {
         });
     }
     Ok(img.into_rgb8().into_raw())
+}
+
+/// Walk a JPEG's marker segments and entropy-coded scans up to its end-of-image marker: every
+/// segment fits in the file, at least one scan precedes the end, and the end is there. Data
+/// after the end-of-image marker (some cameras append some) is allowed.
+fn jpeg_is_whole(bytes: &[u8]) -> Result<(), String> {
+    let truncated = || {
+        std::format!(
+            "JPEG ends after {} bytes, before its end-of-image marker (truncated)",
+            bytes.len()
+        )
+    };
+    let mut i = 2; // after the start-of-image marker
+    let mut scans = 0usize;
+    loop {
+        if bytes.get(i) != Some(&0xFF) {
+            return Err(std::format!("JPEG byte {i}: expected a marker (corrupt)"));
+        }
+        while bytes.get(i) == Some(&0xFF) {
+            i += 1; // fill bytes
+        }
+        let code = *bytes.get(i).ok_or_else(truncated)?;
+        i += 1;
+        match code {
+            0xD9 if scans > 0 => return Ok(()),
+            0xD9 => return Err("JPEG has no image data before its end marker".into()),
+            // Standalone markers (no length): restart markers and TEM.
+            0x01 | 0xD0..=0xD7 => {}
+            _ => {
+                let len = bytes.get(i..i + 2).ok_or_else(truncated)?;
+                let len = usize::from(u16::from_be_bytes([len[0], len[1]]));
+                if len < 2 {
+                    return Err(std::format!("JPEG byte {i}: segment length {len} (corrupt)"));
+                }
+                i += len;
+                if i > bytes.len() {
+                    return Err(truncated());
+                }
+                if code == 0xDA {
+                    scans += 1;
+                    // Entropy-coded data runs to the next marker other than a stuffed 0xFF00
+                    // or a restart marker.
+                    loop {
+                        let at = i + bytes[i..].iter().position(|&b| b == 0xFF).ok_or_else(truncated)?;
+                        match *bytes.get(at + 1).ok_or_else(truncated)? {
+                            0x00 | 0xD0..=0xD7 => i = at + 2,
+                            0xFF => i = at + 1,
+                            _ => {
+                                i = at;
+                                break;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// A manifest with its scenes decoded: owns the pixels, lends [`Task`]s to the environment.
@@ -316,6 +380,58 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(missing.contains("/nonexistent/tasks.toml"), "{missing}");
+    }
+
+    fn jpeg() -> Vec<u8> {
+        let img = image::RgbImage::from_fn(1200, 800, |x, y| {
+            image::Rgb([(x % 251) as u8, (y % 241) as u8, ((x ^ y) % 239) as u8])
+        });
+        let mut out = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut out, image::ImageFormat::Jpeg).unwrap();
+        out.into_inner()
+    }
+
+    fn load_jpeg(bytes: &[u8]) -> Result<Vec<u8>, AssetError> {
+        let d = tempfile::tempdir().unwrap();
+        fs::write(d.path().join("a.jpg"), bytes).unwrap();
+        TaskSet::load(&write(d.path(), "t.toml", &ONE.replace("a.png", "a.jpg")))
+            .map(|s| s.pixels(0).to_vec())
+    }
+
+    #[test]
+    fn a_whole_jpeg_loads_and_a_truncated_one_is_refused_by_name() {
+        let whole = jpeg();
+        assert_eq!(load_jpeg(&whole).unwrap().len(), 1200 * 800 * 3);
+        // Bytes after the end-of-image marker are allowed.
+        let mut trailing = whole.clone();
+        trailing.extend_from_slice(b"camera trailer");
+        assert!(load_jpeg(&trailing).is_ok());
+        let e = load_jpeg(&whole[..whole.len() / 2]).unwrap_err().to_string();
+        assert!(e.contains("a.jpg") && e.contains("truncated"), "{e}");
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(48))]
+        /// A JPEG cut anywhere before its last two bytes is refused, never decoded with grey rows.
+        #[test]
+        fn a_jpeg_cut_anywhere_is_refused(cut in 0.0f64..1.0) {
+            let whole = jpeg();
+            let at = 2 + ((whole.len() - 4) as f64 * cut) as usize;
+            let e = load_jpeg(&whole[..at]).unwrap_err().to_string();
+            proptest::prop_assert!(e.contains("a.jpg") && e.contains("cannot decode"), "{}", e);
+        }
+    }
+
+    #[test]
+    fn a_truncated_png_is_refused_by_name() {
+        let d = tempfile::tempdir().unwrap();
+        png(d.path(), "full.png", 1200, 800);
+        let bytes = fs::read(d.path().join("full.png")).unwrap();
+        fs::write(d.path().join("a.png"), &bytes[..bytes.len() - 20]).unwrap();
+        let e = TaskSet::load(&write(d.path(), "t.toml", ONE))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("a.png") && e.contains("cannot decode"), "{e}");
     }
 
     #[test]

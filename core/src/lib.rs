@@ -33,6 +33,8 @@ extern crate std;
 
 pub mod agent;
 pub mod env;
+#[cfg(feature = "alloc")]
+pub mod excerpt;
 pub mod model;
 pub(crate) mod nn;
 pub use nn::kernel::KERNEL_PATH;

@@ -65,7 +65,7 @@ pub fn inspect(name: &str, bytes: &[u8]) -> Result<Inspection, ExportError> {
         .collect();
     // The core's scanner has validated the JSON; serde lists the metadata keys.
     let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
-    let json: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n])
+    let json: serde_json::Value = cawm_trainer::strict_json::from_slice(&bytes[8..8 + n])
         .map_err(|e| ExportError::file(name, format!("header JSON: {e}")))?;
     let metadata = json
         .get("__metadata__")

@@ -97,7 +97,12 @@ impl Source {
 
 fn precision(name: &str) -> Result<Precision, ExportError> {
     Precision::from_name(name)
-        .ok_or_else(|| ExportError::Usage(format!("--precision {name}: expected f32, f16 or q8")))
+        .ok_or_else(|| {
+            ExportError::Usage(format!(
+                "--precision {}: expected f32, f16 or q8",
+                cawm_core::excerpt::excerpt(name)
+            ))
+        })
 }
 
 fn read(path: &Path) -> Result<Vec<u8>, ExportError> {
@@ -186,15 +191,19 @@ fn run(cli: Cli) -> Result<ExitCode, ExportError> {
                 ExportError::file(&manifest, format!("cannot load the task manifest: {e}"))
             })?;
             let golden = cawm_export::golden::golden(&name, &bytes, &set.tasks())?;
-            std::fs::create_dir_all(&out)
-                .map_err(|e| ExportError::file(&out, format!("cannot create: {e}")))?;
             let stem = name.strip_suffix(".safetensors").unwrap_or(&name);
             let copy = out.join(&name);
+            let golden_path = out.join(format!("{stem}.golden.safetensors"));
+            // Both outputs are checked before the folder is made: nothing is created in a run.
+            for p in [&copy, &golden_path] {
+                cawm_trainer::run::refuse_run_file(p).map_err(ExportError::Usage)?;
+            }
+            std::fs::create_dir_all(&out)
+                .map_err(|e| ExportError::file(&out, format!("cannot create: {e}")))?;
             let same = std::fs::canonicalize(&copy).ok() == std::fs::canonicalize(&weights).ok();
             if !same {
                 cawm_export::weights::write(&copy, &bytes)?;
             }
-            let golden_path = out.join(format!("{stem}.golden.safetensors"));
             cawm_export::weights::write(&golden_path, &golden)?;
             eprintln!(
                 "cawm-export: wrote {} and {}",

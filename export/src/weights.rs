@@ -97,8 +97,11 @@ fn quantize_q8(
         .collect())
 }
 
-/// Write `bytes` to `path` atomically (a temporary file beside it, then a rename).
+/// Write `bytes` to `path` atomically (a temporary file beside it, then a rename). A path that
+/// is one of a run's own files (its config, metrics, or anything in its `checkpoints/`) is
+/// refused: the run would be lost.
 pub fn write(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
+    cawm_trainer::run::refuse_run_file(path).map_err(ExportError::Usage)?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
         && !dir.is_dir()
     {

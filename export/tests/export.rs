@@ -277,6 +277,49 @@ fn bad_runs_and_checkpoints_are_refused_naming_the_file() {
         &["nowhere", "does not exist"],
     );
     assert!(!out.exists(), "nothing was written");
+
+    // The run's own files as --out: refused, and the run is unchanged.
+    let before = snapshot(&run);
+    for own in [
+        newest.clone(),
+        config.clone(),
+        run.join("metrics.csv"),
+        run.join("checkpoints/new.safetensors"),
+        run.join("checkpoints/../config.toml"),
+    ] {
+        refused(
+            &["export", "--run", arg(&run), "--out", arg(&own)],
+            &["is a file of the run"],
+        );
+    }
+    let weights = dir.path().join("w.safetensors");
+    let ok = cawm_export(&["export", "--run", arg(&run), "--out", arg(&weights)]);
+    assert!(ok.status.success(), "{:?}", text(&ok));
+    for own in [ckpts.clone(), run.join("checkpoints/sub")] {
+        refused(
+            &["golden", "--weights", arg(&weights), "--out", arg(&own)],
+            &["is a file of the run"],
+        );
+    }
+    assert_eq!(snapshot(&run), before, "a refused command changed the run");
+}
+
+/// Every file under `dir` with its bytes.
+fn snapshot(dir: &std::path::Path) -> std::collections::BTreeMap<std::path::PathBuf, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                out.insert(p.clone(), Vec::new());
+                stack.push(p);
+            } else {
+                out.insert(p.clone(), fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
 }
 
 #[test]
@@ -310,4 +353,13 @@ fn inspect_refuses_garbage_and_reports_what_the_core_refuses() {
         "{stdout}"
     );
     assert!(stdout.contains("x "), "{stdout}");
+    // A metadata key given twice is refused (Python's safetensors would read the last value,
+    // a first-match reader the first).
+    for key in ["precision", "format_version"] {
+        let meta = [(key.to_string(), "f32".to_string()), (key.to_string(), "q8".to_string())];
+        let bytes = cawm_export::file::encode(&[cawm_export::file::StoredTensor::f32(&t)], &meta);
+        let dup = dir.path().join("dup.safetensors");
+        fs::write(&dup, bytes).unwrap();
+        refused(&["inspect", arg(&dup)], &["dup.safetensors", "given twice"]);
+    }
 }

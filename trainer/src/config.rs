@@ -25,7 +25,7 @@ pub struct ConfigError {
 fn bad(field: &'static str, value: impl ToString, reason: impl Into<String>) -> ConfigError {
     ConfigError {
         field,
-        value: value.to_string(),
+        value: cawm_core::excerpt::excerpt(&value.to_string()).into_owned(),
         reason: reason.into(),
     }
 }
@@ -439,7 +439,7 @@ impl TrainConfig {
 
     /// Parse a config written by [`TrainConfig::to_toml`].
     pub fn from_toml(text: &str) -> Result<TrainConfig, String> {
-        toml::from_str(text).map_err(|e| e.to_string())
+        toml::from_str(text).map_err(|e| cawm_core::excerpt::one_line(&e.to_string()))
     }
 }
 
@@ -518,6 +518,13 @@ mod tests {
         c.tasks = vec![3];
         assert_eq!(TrainConfig::from_toml(&c.to_toml()).unwrap(), c);
         assert!(TrainConfig::from_toml("seed = 1\nbogus = 2").is_err());
+        // A key given twice is an error (TOML's rule), in one short line naming the key.
+        let twice = format!("seed = 1\n{}", c.to_toml());
+        let e = TrainConfig::from_toml(&twice).unwrap_err();
+        assert!(e.contains("seed") && !e.contains('\n'), "{e}");
+        let long = format!("seed = \"{}\"", "x".repeat(100_000));
+        let e = TrainConfig::from_toml(&long).unwrap_err();
+        assert!(e.len() < 400, "{e}");
     }
 
     #[test]

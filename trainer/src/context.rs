@@ -40,6 +40,7 @@ use cawm_core::env::{
     Cell, NUM_CELLS, OBS_LEN, Observation, Task, TaskId, foveate, hwc_to_chw_f32,
 };
 use cawm_core::model::{ModelArch, Variant};
+use cawm_core::excerpt::{excerpt, one_line};
 use cawm_core::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -50,7 +51,8 @@ use crate::nn::context::{DinoNet, DinoNetConfig, OracleEmbedding, context_of};
 use crate::nn::{ema_copy, ema_update};
 use crate::probe::{argmax_rows, distinct, nearest_centroid_accuracy, nmi};
 use crate::rollout::{EpisodeRecord, SeqBatch, to_vec};
-use crate::run::{decode_sections, encode_sections};
+use crate::finite::{first_non_finite, record_error};
+use crate::run::{decode_sections, encode_sections, read_state_section, state_section};
 
 /// One initial observation by its pixel address: the scene it was rendered from and the cell.
 pub type Glimpse = (TaskId, Cell);
@@ -384,6 +386,24 @@ impl ContextLearner {
         }
     }
 
+    /// The first tensor of the context source holding a NaN or an infinity (`student.…`,
+    /// `teacher.…`, `embed.…`), or `None`.
+    pub fn first_non_finite(&self) -> Option<String> {
+        let prefixed = |p: &str, t: Option<String>| t.map(|t| format!("{p}.{t}"));
+        match self {
+            ContextLearner::Dino(d) => prefixed("student", first_non_finite(&d.student))
+                .or_else(|| prefixed("teacher", first_non_finite(&d.teacher)))
+                .or_else(|| {
+                    d.center
+                        .iter()
+                        .any(|c| !c.is_finite())
+                        .then(|| "center".to_string())
+                }),
+            ContextLearner::Oracle { embed, .. } => prefixed("embed", first_non_finite(embed)),
+            ContextLearner::None | ContextLearner::Noise { .. } => None,
+        }
+    }
+
     /// The checkpoint section of the context source (empty for `byol` and `noise`'s weights;
     /// `noise` keeps its stream).
     pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
@@ -391,15 +411,12 @@ impl ContextLearner {
         let optim = |o: &ModuleOptimizer| {
             o.into_bytes()
                 .map(|b| b.to_vec())
-                .map_err(|e| format!("{e:?}"))
+                .map_err(|e| record_error("context optimizer", &e))
         };
         let sections: Vec<(String, Vec<u8>)> = match self {
             ContextLearner::None => Vec::new(),
             ContextLearner::Noise { rng, .. } => {
-                vec![(
-                    "noise_rng".into(),
-                    serde_json::to_vec(&rng.state()).expect("json"),
-                )]
+                vec![state_section("noise_rng", &rng.state())]
             }
             ContextLearner::Oracle { embed, optim: o } => vec![
                 ("embed".into(), rec(&|| module_bytes(embed))?),
@@ -422,7 +439,7 @@ impl ContextLearner {
                     ("student".into(), rec(&|| module_bytes(&d.student))?),
                     ("teacher".into(), rec(&|| module_bytes(&d.teacher))?),
                     ("optim".into(), optim(&d.optim)?),
-                    ("state".into(), serde_json::to_vec(&state).expect("json")),
+                    state_section("state", &state),
                 ]
             }
         };
@@ -445,17 +462,16 @@ impl ContextLearner {
         };
         let record = |name: &str| -> Result<ModuleRecord, String> {
             ModuleRecord::from_bytes(Bytes::from_bytes_vec(get(name)?))
-                .map_err(|e| format!("context `{name}`: {e:?}"))
+                .map_err(|e| record_error(&format!("context `{name}`"), &e))
         };
         let optim = |o: ModuleOptimizer| -> Result<ModuleOptimizer, String> {
             o.from_bytes(Bytes::from_bytes_vec(get("optim")?))
-                .map_err(|e| format!("context optimizer: {e:?}"))
+                .map_err(|e| record_error("context optimizer", &e))
         };
         Ok(match self {
             ContextLearner::None => ContextLearner::None,
             ContextLearner::Noise { dim, .. } => {
-                let s: [u64; 4] =
-                    serde_json::from_slice(&get("noise_rng")?).map_err(|e| e.to_string())?;
+                let s: [u64; 4] = read_state_section(&sections, "noise_rng")?;
                 ContextLearner::Noise {
                     dim,
                     rng: Rng::from_state(s),
@@ -464,20 +480,19 @@ impl ContextLearner {
             ContextLearner::Oracle { embed, optim: o } => ContextLearner::Oracle {
                 embed: embed
                     .try_load_record(record("embed")?)
-                    .map_err(|e| format!("{e:?}"))?,
+                    .map_err(|e| record_error("oracle embedding", &e))?,
                 optim: optim(o)?,
             },
             ContextLearner::Dino(mut d) => {
-                let s: DinoState =
-                    serde_json::from_slice(&get("state")?).map_err(|e| e.to_string())?;
+                let s: DinoState = read_state_section(&sections, "state")?;
                 d.student = d
                     .student
                     .try_load_record(record("student")?)
-                    .map_err(|e| format!("{e:?}"))?;
+                    .map_err(|e| record_error("DINO student", &e))?;
                 d.teacher = d
                     .teacher
                     .try_load_record(record("teacher")?)
-                    .map_err(|e| format!("{e:?}"))?;
+                    .map_err(|e| record_error("DINO teacher", &e))?;
                 let o = std::mem::replace(&mut d.optim, AdamWConfig::new().init());
                 d.optim = optim(o)?;
                 d.center = s.center;
@@ -504,7 +519,7 @@ fn module_bytes<M: Module>(m: &M) -> Result<Bytes, String> {
     m.clone()
         .into_record()
         .into_bytes()
-        .map_err(|e| format!("{e:?}"))
+        .map_err(|e| record_error("context module", &e))
 }
 
 impl DinoLearner {
@@ -603,13 +618,29 @@ impl DinoLearner {
             .student
             .encoder
             .load_from(&mut store)
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+            .map_err(|e| format!("{}: {}", path.display(), one_line(&e.to_string())))?;
         if !result.errors.is_empty() || !result.missing.is_empty() {
+            let missing: Vec<&str> = result.missing.iter().map(|m| m.0.as_str()).collect();
             return Err(format!(
-                "{}: does not fit the context encoder (missing {:?}, errors {:?})",
+                "{}: does not fit the context encoder ({} tensors missing{}, {} errors{})",
                 path.display(),
-                result.missing.iter().map(|m| &m.0).collect::<Vec<_>>(),
-                result.errors
+                missing.len(),
+                missing
+                    .first()
+                    .map(|m| format!(", e.g. {}", excerpt(m)))
+                    .unwrap_or_default(),
+                result.errors.len(),
+                result
+                    .errors
+                    .first()
+                    .map(|e| format!(", e.g. {}", one_line(&e.to_string())))
+                    .unwrap_or_default(),
+            ));
+        }
+        if let Some(tensor) = first_non_finite(&self.student.encoder) {
+            return Err(format!(
+                "{}: tensor {tensor} holds a NaN or an infinity",
+                path.display()
             ));
         }
         self.teacher = ema_update(self.teacher.clone(), &self.student, 0.0);
@@ -979,5 +1010,19 @@ mod tests {
             .unwrap();
         let err = d.load_encoder(&bad).unwrap_err();
         assert!(err.contains("wrong.safetensors"), "{err}");
+        assert!(!err.contains('\n') && err.len() < 400, "one short line: {err}");
+        // A NaN anywhere in the file is refused, naming the file and the tensor.
+        let mut bytes = std::fs::read(&path).unwrap();
+        let header = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let at = 8 + header + 4 * 7;
+        bytes[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+        let nan = dir.path().join("nan.safetensors");
+        std::fs::write(&nan, &bytes).unwrap();
+        let (_, mut d) = tiny_dino();
+        let err = d.load_encoder(&nan).unwrap_err();
+        assert!(
+            err.contains("nan.safetensors") && err.contains("tensor ") && err.contains("NaN"),
+            "{err}"
+        );
     }
 }

@@ -18,7 +18,8 @@
 //! for that cell (defaults changed since, other `--set`s) is refused and reported, so that a
 //! summary never mixes configs. A run that fails is listed in the summary
 //! with its exit status and the end of its log, never dropped. Each child gets
-//! `RAYON_NUM_THREADS = max(1, cores / jobs)`, so that the jobs together use the cores once.
+//! `RAYON_NUM_THREADS = max(1, cores / jobs)`, so that the jobs together use
+//! the cores once.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -26,6 +27,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use cawm_core::excerpt::excerpt;
 use cawm_core::model::{Preset, Variant};
 use serde::{Deserialize, Serialize};
 
@@ -164,10 +166,16 @@ pub fn plan(spec: &RunSpec, out: &Path, expected: &TrainConfig) -> Plan {
     }
 }
 
-/// The names of the config fields whose values differ.
+/// The names of the config fields whose values differ (manifests compared as absolute paths:
+/// a run records its manifest absolutely, older runs as given).
 pub fn differing_fields(a: &TrainConfig, b: &TrainConfig) -> Vec<String> {
-    let table =
-        |c: &TrainConfig| -> toml::Table { toml::from_str(&c.to_toml()).expect("a config parses") };
+    let table = |c: &TrainConfig| -> toml::Table {
+        let mut c = c.clone();
+        if let Ok(m) = std::path::absolute(&c.manifest) {
+            c.manifest = m;
+        }
+        toml::from_str(&c.to_toml()).expect("a config parses")
+    };
     let (ta, tb) = (table(a), table(b));
     let mut keys: Vec<&String> = ta.keys().chain(tb.keys()).collect();
     keys.sort();
@@ -204,15 +212,18 @@ pub fn expected_config(
     spec: &RunSpec,
 ) -> Result<TrainConfig, ReplicateError> {
     let train_args = crate::train::TrainArgs {
-        preset: args.preset.clone(),
-        variant: spec.variant.clone(),
-        seed: Some(spec.seed),
+        config: crate::train::ConfigFlags {
+            preset: Some(args.preset.clone()),
+            variant: Some(spec.variant.clone()),
+            seed: Some(spec.seed),
+            tasks: args.tasks.clone(),
+            episodes: Some(args.episodes),
+            config: None,
+            set: overrides_for(&args.set, &spec.variant),
+        },
         out: spec.dir(&args.out),
-        tasks: args.tasks.clone(),
-        episodes: Some(args.episodes),
         resume: false,
-        config: None,
-        set: overrides_for(&args.set, &spec.variant),
+        manifest: None,
         stop_after: None,
         quiet: true,
     };
@@ -320,7 +331,7 @@ fn log_tail(path: &Path) -> String {
 
 fn read_final(dir: &Path) -> Option<FinalEval> {
     let text = std::fs::read_to_string(dir.join("final_eval.json")).ok()?;
-    serde_json::from_str(&text).ok()
+    crate::strict_json::from_str(&text).ok()
 }
 
 /// Run the grid (or only summarize it) and write the summary; progress lines go to `log`.
@@ -329,18 +340,20 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
     Preset::from_name(&args.preset).ok_or_else(|| {
         ReplicateError::Usage(format!(
             "--preset {}: expected tiny, small or paper",
-            args.preset
+            excerpt(&args.preset)
         ))
     })?;
     for v in &args.variants {
         if Variant::from_name(v).is_none() {
             return Err(ReplicateError::Usage(format!(
-                "--variants: {v}: expected cawm, byol, oracle or noise"
+                "--variants: {}: expected cawm, byol, oracle or noise",
+                excerpt(v)
             )));
         }
     }
     for (v, _) in args.set.iter().filter_map(|kv| scoped(kv)) {
         if Variant::from_name(v).is_none() {
+            let v = excerpt(v);
             return Err(ReplicateError::Usage(format!(
                 "--set {v}:...: {v} is not a variant (expected cawm, byol, oracle or noise)"
             )));

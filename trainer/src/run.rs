@@ -66,6 +66,30 @@ fn io<'a>(path: &'a Path, what: &'static str) -> impl FnOnce(std::io::Error) -> 
     }
 }
 
+/// How [`write_atomic`]'s temporary files end: `.NAME.PID.tmp`, beside their target.
+pub const TMP_SUFFIX: &str = ".tmp";
+
+/// Remove the temporary files of [`write_atomic`] left in `dir` by a process that was killed
+/// mid-write (they are never read; only names of the `.NAME.PID.tmp` form are touched).
+pub fn remove_stale_temporaries(dir: &Path) {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let stale = name
+            .strip_prefix('.')
+            .and_then(|n| n.strip_suffix(TMP_SUFFIX))
+            .and_then(|n| n.rsplit_once('.'))
+            .is_some_and(|(target, pid)| {
+                !target.is_empty() && !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())
+            });
+        if stale && entry.file_type().is_ok_and(|t| t.is_file()) {
+            let _ = fs::remove_file(entry.path());
+        }
+    }
+}
+
 /// Write `bytes` to `path` atomically: a temporary file beside it, synced, then renamed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
     let dir = path
@@ -76,12 +100,19 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
-    let mut f = fs::File::create(&tmp).map_err(io(&tmp, "cannot create"))?;
-    f.write_all(bytes).map_err(io(&tmp, "cannot write"))?;
-    f.sync_all().map_err(io(&tmp, "cannot sync"))?;
-    drop(f);
-    fs::rename(&tmp, path).map_err(io(path, "cannot rename into place"))?;
+    let tmp = dir.join(format!(".{name}.{}{TMP_SUFFIX}", std::process::id()));
+    let written = (|| {
+        let mut f = fs::File::create(&tmp).map_err(io(&tmp, "cannot create"))?;
+        f.write_all(bytes).map_err(io(&tmp, "cannot write"))?;
+        f.sync_all().map_err(io(&tmp, "cannot sync"))?;
+        drop(f);
+        fs::rename(&tmp, path).map_err(io(path, "cannot rename into place"))
+    })();
+    if written.is_err() {
+        // A stopped write (a full disk) leaves the old file and no temporary behind.
+        let _ = fs::remove_file(&tmp);
+    }
+    written?;
     // Make the rename itself durable; not every filesystem lets a folder be synced.
     if let Ok(d) = fs::File::open(dir) {
         let _ = d.sync_all();
@@ -181,6 +212,35 @@ pub fn decode_sections(path: &Path, payload: &[u8]) -> Result<Vec<(String, Vec<u
     Ok(out)
 }
 
+/// A checkpoint section of serialized state: `NAME.mpk` in MessagePack, which keeps every float
+/// bit for bit (NaN and infinities included; JSON would write them as `null`, and the checkpoint
+/// could not be read back though its CRC holds).
+pub fn state_section<T: serde::Serialize>(name: &str, value: &T) -> (String, Vec<u8>) {
+    let bytes = rmp_serde::to_vec_named(value).expect("checkpoint state serializes");
+    (format!("{name}.mpk"), bytes)
+}
+
+/// Read the state section `name` of [`state_section`]; checkpoints written before it hold JSON
+/// under `name` itself, read strictly (no key given twice).
+pub fn read_state_section<T: serde::de::DeserializeOwned>(
+    sections: &[(String, Vec<u8>)],
+    name: &str,
+) -> Result<T, String> {
+    let find = |n: &str| sections.iter().find(|(s, _)| s == n).map(|(_, d)| d);
+    if let Some(bytes) = find(&format!("{name}.mpk")) {
+        return rmp_serde::from_slice(bytes).map_err(|e| format!("`{name}` section: {e}"));
+    }
+    let bytes = find(name).ok_or_else(|| format!("no `{name}` section"))?;
+    crate::strict_json::from_slice(bytes).map_err(|e| {
+        let hint = if e.to_string().contains("null") {
+            " (an older build wrote a NaN or infinity as null: the state is not recoverable)"
+        } else {
+            ""
+        };
+        format!("`{name}` section: {e}{hint}")
+    })
+}
+
 /// A run folder.
 #[derive(Clone, Debug)]
 pub struct RunDir {
@@ -208,6 +268,9 @@ impl RunDir {
             }
         }
         fs::create_dir_all(run.checkpoints_dir()).map_err(io(root, "cannot create run folder"))?;
+        // A kill mid-write (the rename never happened) leaves a temporary: gone at the next start.
+        remove_stale_temporaries(root);
+        remove_stale_temporaries(&run.checkpoints_dir());
         let probe = root.join(".write-probe");
         fs::write(&probe, b"").map_err(io(&probe, "run folder is not writable"))?;
         let _ = fs::remove_file(&probe);
@@ -223,6 +286,47 @@ impl RunDir {
         Ok(RunDir {
             root: root.to_path_buf(),
         })
+    }
+
+    /// Remove everything in a fresh run's folder (which [`RunDir::open`] found empty), and the
+    /// folder itself when `created` (it did not exist before): a failed start leaves nothing.
+    pub fn discard(&self, created: bool) {
+        if let Ok(entries) = fs::read_dir(&self.root) {
+            for entry in entries.flatten() {
+                let path = entry.path();
+                let _ = if entry.file_type().is_ok_and(|t| t.is_dir()) {
+                    fs::remove_dir_all(&path)
+                } else {
+                    fs::remove_file(&path)
+                };
+            }
+        }
+        if created {
+            let _ = fs::remove_dir(&self.root);
+        }
+    }
+
+    /// Whether `path` is one of this run's own files: its config, metrics, curves, final
+    /// evaluation, or anything inside `checkpoints/` (compared canonically, so a symlink or
+    /// `..` spelling of one counts). Writing tools refuse such a path as their output.
+    pub fn owns(&self, path: &Path) -> bool {
+        let Some(root) = canonical(&self.root) else {
+            return false;
+        };
+        let Some(path) = canonical(path) else {
+            return false;
+        };
+        let Ok(rel) = path.strip_prefix(&root) else {
+            return false;
+        };
+        let mut parts = rel.components();
+        match (parts.next(), parts.next()) {
+            (Some(first), None) => RUN_FILES
+                .iter()
+                .any(|f| first.as_os_str() == std::ffi::OsStr::new(f)),
+            (Some(first), Some(_)) => first.as_os_str() == std::ffi::OsStr::new("checkpoints"),
+            (None, _) => true,
+        }
     }
 
     /// The folder.
@@ -302,6 +406,54 @@ impl RunDir {
     }
 }
 
+/// The files a run folder holds besides `checkpoints/` (what [`RunDir::owns`] protects).
+const RUN_FILES: &[&str] = &[
+    "config.toml",
+    "metrics.csv",
+    "curve.png",
+    "context.png",
+    "final_eval.json",
+    "checkpoints",
+];
+
+/// `path` resolved through every symlink; a path that does not exist yet is its existing
+/// parent's canonical form joined with its name (so a new file beside a run's files is judged
+/// by where it would land).
+fn canonical(path: &Path) -> Option<PathBuf> {
+    if let Ok(p) = fs::canonicalize(path) {
+        return Some(p);
+    }
+    let name = path.file_name()?;
+    let parent = path.parent().filter(|p| !p.as_os_str().is_empty());
+    let parent = canonical(parent.unwrap_or(Path::new(".")))?;
+    Some(parent.join(name))
+}
+
+/// The run folder a path would belong to: the path itself or one of the three folders above
+/// it, if one holds a `config.toml` (a run folder's mark).
+pub fn enclosing_run(path: &Path) -> Option<RunDir> {
+    let path = canonical(path)?;
+    path.ancestors()
+        .take(4)
+        .find(|d| d.join("config.toml").is_file())
+        .map(|d| RunDir {
+            root: d.to_path_buf(),
+        })
+}
+
+/// Refuse `out` as a writing tool's output when it is one of a run's own files: writing there
+/// would destroy the run (`cawm-export export --out RUN/checkpoints/ckpt-….bin`).
+pub fn refuse_run_file(out: &Path) -> Result<(), String> {
+    match enclosing_run(out) {
+        Some(r) if r.owns(out) => Err(format!(
+            "{}: is a file of the run {} (its config, metrics or checkpoints); choose an --out outside them",
+            out.display(),
+            r.root().display()
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// One metrics row: fixed, ordered column names (`charts/*`, `losses/*`, `eval/*`, ...).
 pub type MetricsRow = Vec<(String, f64)>;
 
@@ -329,6 +481,116 @@ pub fn write_metrics_csv(path: &Path, rows: &[MetricsRow]) -> Result<(), RunErro
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Any f64 and f32, NaN payloads and infinities included, comes back bit for bit.
+        #[test]
+        fn state_sections_keep_every_float_bit_for_bit(
+            a in any::<u64>(), b in any::<u32>(), v in proptest::collection::vec(any::<u32>(), 0..8)
+        ) {
+            let value = (f64::from_bits(a), f32::from_bits(b), v.iter().map(|&x| f32::from_bits(x)).collect::<Vec<_>>());
+            let section = state_section("state", &value);
+            prop_assert_eq!(section.0.as_str(), "state.mpk");
+            let back: (f64, f32, Vec<f32>) = read_state_section(&[section], "state").unwrap();
+            prop_assert_eq!(back.0.to_bits(), a);
+            prop_assert_eq!(back.1.to_bits(), b);
+            prop_assert_eq!(back.2.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), v);
+        }
+    }
+
+    #[test]
+    fn old_json_state_still_loads_and_its_lost_nan_is_named() {
+        let old = vec![("state".to_string(), br#"{"x":1.5}"#.to_vec())];
+        #[derive(serde::Deserialize)]
+        struct S {
+            x: f64,
+        }
+        assert_eq!(read_state_section::<S>(&old, "state").unwrap().x, 1.5);
+        let nan = vec![("state".to_string(), br#"{"x":null}"#.to_vec())];
+        let e = read_state_section::<S>(&nan, "state").err().unwrap();
+        assert!(e.contains("NaN or infinity"), "{e}");
+        let dup = vec![("state".to_string(), br#"{"x":1,"x":2}"#.to_vec())];
+        let e = read_state_section::<S>(&dup, "state").err().unwrap();
+        assert!(e.contains("given twice"), "{e}");
+        let e = read_state_section::<S>(&[], "state").err().unwrap();
+        assert!(e.contains("no `state` section"), "{e}");
+    }
+
+    #[test]
+    fn a_failed_write_leaves_no_temporary_and_stale_ones_go_at_the_next_start() {
+        let d = tempfile::tempdir().unwrap();
+        // The rename cannot replace a folder: the write fails after the temporary was written.
+        let target = d.path().join("busy");
+        fs::create_dir(&target).unwrap();
+        fs::write(target.join("keep"), b"x").unwrap();
+        assert!(write_atomic(&target, b"new").is_err());
+        let names: Vec<_> = fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("busy")]);
+        // A kill mid-write leaves `.NAME.PID.tmp`: removed when the run is opened again;
+        // other dot-files are not touched.
+        let run = RunDir::open(&d.path().join("r"), false).unwrap();
+        write_atomic(&run.config_path(), b"seed = 0\n").unwrap();
+        fs::write(run.checkpoints_dir().join(".ckpt-00000008.bin.4242.tmp"), b"half").unwrap();
+        fs::write(run.root().join(".metrics.csv.17.tmp"), b"half").unwrap();
+        fs::write(run.root().join(".keep.tmp"), b"mine").unwrap();
+        RunDir::open(run.root(), true).unwrap();
+        assert!(!run.checkpoints_dir().join(".ckpt-00000008.bin.4242.tmp").exists());
+        assert!(!run.root().join(".metrics.csv.17.tmp").exists());
+        assert!(run.root().join(".keep.tmp").exists());
+    }
+
+    #[test]
+    fn a_runs_own_files_are_recognized_by_any_spelling() {
+        let d = tempfile::tempdir().unwrap();
+        let run = RunDir::open(&d.path().join("r"), false).unwrap();
+        write_atomic(&run.config_path(), b"seed = 0\n").unwrap();
+        run.save_checkpoint(8, &encode_sections(&[]), 3).unwrap();
+        let ckpt = run.checkpoints_dir().join("ckpt-00000008.bin");
+        for own in [
+            run.config_path(),
+            run.metrics_path(),
+            ckpt.clone(),
+            run.checkpoints_dir().join("new.safetensors"),
+            run.checkpoints_dir(),
+            run.root().to_path_buf(),
+            run.root().join("checkpoints/../config.toml"),
+        ] {
+            let e = refuse_run_file(&own).unwrap_err();
+            assert!(e.contains("is a file of the run"), "{}: {e}", own.display());
+        }
+        // A symlink to the run's checkpoint, from outside it.
+        #[cfg(unix)]
+        {
+            let link = d.path().join("link.bin");
+            std::os::unix::fs::symlink(&ckpt, &link).unwrap();
+            assert!(refuse_run_file(&link).is_err());
+            let linked_run = d.path().join("alias");
+            std::os::unix::fs::symlink(run.root(), &linked_run).unwrap();
+            assert!(refuse_run_file(&linked_run.join("config.toml")).is_err());
+        }
+        for fine in [
+            run.root().join("agent.safetensors"),
+            d.path().join("agent.safetensors"),
+            d.path().join("config.toml"),
+        ] {
+            assert!(refuse_run_file(&fine).is_ok(), "{}", fine.display());
+        }
+    }
+
+    #[test]
+    fn a_discarded_fresh_run_leaves_nothing() {
+        let d = tempfile::tempdir().unwrap();
+        let root = d.path().join("r");
+        let run = RunDir::open(&root, false).unwrap();
+        write_atomic(&run.config_path(), b"seed = 0\n").unwrap();
+        run.discard(true);
+        assert!(!root.exists());
+        fs::create_dir(&root).unwrap();
+        let run = RunDir::open(&root, false).unwrap();
+        run.discard(false);
+        assert_eq!(fs::read_dir(&root).unwrap().count(), 0, "an existing folder stays, empty");
+    }
 
     #[test]
     fn checkpoints_round_trip_rotate_and_refuse_damage() {

@@ -57,6 +57,8 @@ use crate::config::{ConfigError, TrainConfig};
 use crate::context::{ContextLearner, ContextMetrics, InferenceContext};
 use crate::evaluate::{EvalReport, Policy, References, evaluate};
 use crate::gae::{GaeInput, gae};
+use crate::finite::{first_non_finite, record_error};
+use cawm_core::excerpt::{excerpt, one_line};
 use crate::grad::{clip_grad_norm, global_grad_norm};
 use crate::nn::{Agent, Encoder, EncoderConfig, LstmSequence, LstmState, ema_copy, ema_update};
 use crate::nn::{encode_with, init_agent};
@@ -66,7 +68,8 @@ use crate::rollout::{
     sample_action, sequences, step_batch, to_vec,
 };
 use crate::run::{
-    MetricsRow, RunDir, RunError, decode_sections, encode_sections, write_atomic, write_metrics_csv,
+    MetricsRow, RunDir, RunError, decode_sections, encode_sections, read_state_section,
+    state_section, write_atomic, write_metrics_csv,
 };
 use crate::shortcut::ShortcutReplay;
 
@@ -93,9 +96,29 @@ pub enum TrainError {
         /// What was wrong.
         reason: String,
     },
+    /// Training produced a NaN or an infinity: stopped before it reached a checkpoint.
+    #[error(
+        "{what} is not finite after {episodes} training episodes: training stopped; {}",
+        last_good_text(.last_good)
+    )]
+    Diverged {
+        /// What was not finite (a metric name, or a tensor).
+        what: String,
+        /// Training episodes when it was found.
+        episodes: u64,
+        /// The newest checkpoint on disk (every one written holds finite values only).
+        last_good: Option<PathBuf>,
+    },
     /// The environment refused a call (a bug, reported rather than panicking).
     #[error("environment: {0}")]
     Env(#[from] cawm_core::env::EnvError),
+}
+
+fn last_good_text(last_good: &Option<PathBuf>) -> String {
+    match last_good {
+        Some(p) => format!("the last good checkpoint is {}", p.display()),
+        None => "no checkpoint had been written".to_string(),
+    }
 }
 
 /// Everything one `train` call needs besides the config.
@@ -112,6 +135,9 @@ pub struct TrainOptions {
     pub stop_after_episodes: Option<u64>,
     /// Draw a progress bar on stderr.
     pub progress: bool,
+    /// On resume: where the run's task manifest is now (the scenes moved), instead of the path
+    /// in its `config.toml`.
+    pub manifest: Option<PathBuf>,
 }
 
 /// Per-update means (over every minibatch step of the update), in the metrics' fixed order.
@@ -260,9 +286,17 @@ pub fn fresh_learner(
 /// when stopped early by `stop_after_episodes`.
 pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEval>, TrainError> {
     // --- 1. setup: everything checked before any work -----------------------------------------
-    let cfg = &opts.config;
-    let task_set = TaskSet::load(&cfg.manifest)
-        .map_err(|e| TrainError::Assets(format!("{}: {e}", cfg.manifest.display())))?;
+    let mut cfg = opts.config.clone();
+    cfg.manifest = manifest_path(opts)?;
+    let cfg = &cfg;
+    let task_set = TaskSet::load(&cfg.manifest).map_err(|e| {
+        let hint = if opts.resume && opts.manifest.is_none() && !cfg.manifest.is_file() {
+            " (the run's manifest moved? pass --manifest with where it is now)"
+        } else {
+            ""
+        };
+        TrainError::Assets(format!("{e}{hint}"))
+    })?;
     cfg.validate(task_set.len())?;
     let variant = cfg.variant()?;
     if variant == Variant::Oracle && task_set.len() > ORACLE_TABLE_ROWS {
@@ -272,13 +306,17 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
         )));
     }
     let arch = ModelArch::new(cfg.preset()?, variant);
+    let existed = opts.out.exists();
     let run = RunDir::open(&opts.out, opts.resume)?;
     if opts.resume {
         let saved = std::fs::read_to_string(run.config_path())
             .map_err(|e| TrainError::Usage(format!("{}: {e}", run.config_path().display())))?;
         let saved = TrainConfig::from_toml(&saved)
             .map_err(|e| TrainError::Usage(format!("{}: {e}", run.config_path().display())))?;
-        if &saved != cfg {
+        // The manifest may have moved (`--manifest`); every other field must be the run's.
+        let mut given = opts.config.clone();
+        given.manifest = saved.manifest.clone();
+        if saved != given {
             return Err(TrainError::Usage(format!(
                 "{}: differs from the config given to resume with",
                 run.config_path().display()
@@ -287,6 +325,48 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
     } else {
         write_atomic(&run.config_path(), cfg.to_toml().as_bytes())?;
     }
+    let result = train_in(opts, cfg, &task_set, &arch, &run, log);
+    // A fresh start that fails before its first checkpoint leaves nothing behind: its folder was
+    // empty or absent, so everything in it is this call's (the same command then works again).
+    if result.is_err() && !opts.resume && run.checkpoints().is_ok_and(|c| c.is_empty()) {
+        run.discard(!existed);
+    }
+    result
+}
+
+/// Where the run's manifest is: `opts.manifest` (resume override), else the config's path.
+/// A fresh run records it absolutely (so `--resume` works from any folder); a relative path of
+/// an older run is tried from the working folder, then from the run folder.
+fn manifest_path(opts: &TrainOptions) -> Result<PathBuf, TrainError> {
+    let given = opts.manifest.as_ref().unwrap_or(&opts.config.manifest);
+    let absolute = |p: &std::path::Path| {
+        std::path::absolute(p)
+            .map_err(|e| TrainError::Usage(format!("{}: cannot resolve: {e}", p.display())))
+    };
+    if given.is_absolute() || !opts.resume || opts.manifest.is_some() || given.is_file() {
+        return absolute(given);
+    }
+    let beside = opts.out.join(given);
+    if beside.is_file() {
+        return absolute(&beside);
+    }
+    Err(TrainError::Usage(format!(
+        "{}: the run's manifest is neither there nor at {}; pass --manifest with where it is now",
+        given.display(),
+        beside.display()
+    )))
+}
+
+/// The training of [`train`] once its run folder is open.
+fn train_in(
+    opts: &TrainOptions,
+    cfg: &TrainConfig,
+    task_set: &TaskSet,
+    arch: &ModelArch,
+    run: &RunDir,
+    log: &mut dyn Write,
+) -> Result<Option<FinalEval>, TrainError> {
+    let arch = *arch;
     let _ = writeln!(log, "# cawm-train: resolved config\n{}", cfg.to_toml());
 
     let tasks = task_set.tasks();
@@ -469,6 +549,17 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
         p.episodes += records.len() as u64;
         p.env_steps += steps as u64;
         p.updates += 1;
+        // NaN guard: a non-finite loss (or, before a checkpoint, weight) stops the run here, so
+        // every checkpoint on disk holds finite values and the newest is the last good one.
+        let not_finite = p
+            .last
+            .columns()
+            .iter()
+            .find(|(_, v)| !v.is_finite())
+            .map(|(name, _)| name.to_string());
+        if let Some(what) = not_finite {
+            return Err(diverged(run, what, p.episodes));
+        }
 
         // --- 5. evaluation, metrics, curve; checkpoint ----------------------------------------
         if p.episodes / cfg.eval_every_episodes > before / cfg.eval_every_episodes {
@@ -507,6 +598,9 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
             p.shuffle_rng = shuffle_rng.state();
             p.normalizer = [normalizer.mean, normalizer.mean_sq, normalizer.norm_mean];
             p.normalizer_count = normalizer.count;
+            if let Some(tensor) = learner.first_non_finite() {
+                return Err(diverged(run, format!("tensor {tensor}"), p.episodes));
+            }
             let payload = save_payload(&learner, &p)?;
             run.save_checkpoint(p.episodes, &payload, cfg.keep_checkpoints)?;
         }
@@ -1039,6 +1133,18 @@ fn draw_curve(
     Ok(())
 }
 
+fn diverged(run: &RunDir, what: String, episodes: u64) -> TrainError {
+    TrainError::Diverged {
+        what,
+        episodes,
+        last_good: run
+            .checkpoints()
+            .ok()
+            .and_then(|mut c| c.pop())
+            .map(|(_, p)| p),
+    }
+}
+
 fn progress_bar(show: bool, total: u64, at: u64) -> indicatif::ProgressBar {
     if !show {
         return indicatif::ProgressBar::hidden();
@@ -1055,12 +1161,22 @@ fn progress_bar(show: bool, total: u64, at: u64) -> indicatif::ProgressBar {
     bar
 }
 
+impl Learner {
+    /// The first tensor (`agent.…`, `target.…`, `context.…`) holding a NaN or an infinity.
+    pub fn first_non_finite(&self) -> Option<String> {
+        let prefixed = |p: &str, t: Option<String>| t.map(|t| format!("{p}.{t}"));
+        prefixed("agent", first_non_finite(&self.agent))
+            .or_else(|| prefixed("target", first_non_finite(&self.target)))
+            .or_else(|| prefixed("context", self.context.first_non_finite()))
+    }
+}
+
 fn record_bytes<M: Module>(m: &M) -> Result<Vec<u8>, TrainError> {
     let bytes = m
         .clone()
         .into_record()
         .into_bytes()
-        .map_err(|e| TrainError::Usage(format!("cannot serialize a module: {e:?}")))?;
+        .map_err(|e| TrainError::Usage(record_error("cannot serialize a module", &e)))?;
     Ok(bytes.to_vec())
 }
 
@@ -1070,15 +1186,15 @@ fn save_payload(l: &Learner, p: &Progress) -> Result<Vec<u8>, TrainError> {
     let optim = l
         .optim
         .into_bytes()
-        .map_err(|e| TrainError::Usage(format!("cannot serialize the optimizer: {e:?}")))?
+        .map_err(|e| TrainError::Usage(record_error("cannot serialize the optimizer", &e)))?
         .to_vec();
-    let state = serde_json::to_vec(p).expect("progress serializes");
+    let (state_name, state) = state_section("state", p);
     let context = l.context.to_bytes().map_err(TrainError::Usage)?;
     Ok(encode_sections(&[
         ("agent", &agent),
         ("target", &target),
         ("optim", &optim),
-        ("state", &state),
+        (&state_name, &state),
         ("context", &context),
     ]))
 }
@@ -1105,38 +1221,38 @@ fn load_checkpoint(
     };
     let record = |name: &str| -> Result<ModuleRecord, TrainError> {
         ModuleRecord::from_bytes(Bytes::from_bytes_vec(get(name)?))
-            .map_err(|e| bad(format!("`{name}`: {e:?}")))
+            .map_err(|e| bad(record_error(&format!("`{name}` section"), &e)))
     };
     let fresh = fresh_learner(arch, cfg, device, rng);
     let agent = fresh
         .agent
         .try_load_record(record("agent")?)
-        .map_err(|e| bad(format!("agent: {e:?}")))?;
+        .map_err(|e| bad(record_error("agent", &e)))?;
     let target = fresh
         .target
         .try_load_record(record("target")?)
-        .map_err(|e| bad(format!("target encoder: {e:?}")))?;
+        .map_err(|e| bad(record_error("target encoder", &e)))?;
     let optim = fresh
         .optim
         .from_bytes(Bytes::from_bytes_vec(get("optim")?))
-        .map_err(|e| bad(format!("optimizer: {e:?}")))?;
-    let p: Progress =
-        serde_json::from_slice(&get("state")?).map_err(|e| bad(format!("state: {e}")))?;
+        .map_err(|e| bad(record_error("optimizer", &e)))?;
+    let p: Progress = read_state_section(&sections, "state").map_err(bad)?;
     let context = match get("context") {
         Ok(bytes) => fresh.context.from_bytes(path, &bytes).map_err(bad)?,
         // Checkpoints written before the context module: fine for `byol`, which has none.
         Err(_) if matches!(fresh.context, ContextLearner::None) => ContextLearner::None,
         Err(e) => return Err(e),
     };
-    Ok((
-        Learner {
-            agent,
-            target,
-            optim,
-            context,
-        },
-        p,
-    ))
+    let learner = Learner {
+        agent,
+        target,
+        optim,
+        context,
+    };
+    if let Some(tensor) = learner.first_non_finite() {
+        return Err(bad(format!("tensor {tensor} holds a NaN or an infinity")));
+    }
+    Ok((learner, p))
 }
 
 /// The trained agent of a run folder (its newest checkpoint) or of one checkpoint file
@@ -1199,33 +1315,19 @@ pub fn load_agent(
 /// Arguments of `cawm-train train`.
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
-    /// Network size preset: tiny, small or paper.
-    #[arg(long, default_value = "small")]
-    pub preset: String,
-    /// Variant: cawm (DINO context), byol (none), oracle (true task embedded) or noise.
-    #[arg(long, default_value = "byol")]
-    pub variant: String,
-    /// Seed of everything random in the run.
-    #[arg(long)]
-    pub seed: Option<u64>,
+    /// The flags that make the run's config (refused with --resume).
+    #[command(flatten)]
+    pub config: ConfigFlags,
     /// The run folder.
     #[arg(long)]
     pub out: PathBuf,
-    /// Train on these tasks only (comma-separated indices, e.g. `3` or `3,5`).
-    #[arg(long, value_delimiter = ',')]
-    pub tasks: Vec<u16>,
-    /// Training episodes of the whole run.
-    #[arg(long)]
-    pub episodes: Option<u64>,
     /// Continue the run in --out from its latest checkpoint (with its config.toml).
     #[arg(long)]
     pub resume: bool,
-    /// A TOML file of config fields (applied over the preset's defaults).
+    /// The task manifest (scenes and hidden targets); with --resume, where the run's manifest
+    /// is now, when its scenes moved (the run's config.toml keeps the path it started with).
     #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// `key=value` config overrides (TOML values), applied last.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub set: Vec<String>,
+    pub manifest: Option<PathBuf>,
     /// Stop after this many training episodes as if killed (for testing --resume).
     #[arg(long, hide = true)]
     pub stop_after: Option<u64>,
@@ -1234,19 +1336,55 @@ pub struct TrainArgs {
     pub quiet: bool,
 }
 
+/// The flags of `cawm-train train` that set config fields. `--resume` continues with the
+/// run's `config.toml` and refuses every one of them: each flag here is an `Option` or a `Vec`
+/// (absent = default), so a flag added later is refused too, by the same comparison.
+#[derive(Clone, Debug, Default, PartialEq, clap::Args)]
+pub struct ConfigFlags {
+    /// Network size preset: tiny, small or paper [default: small].
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Variant: cawm (DINO context), byol (none), oracle (true task embedded) or noise
+    /// [default: byol].
+    #[arg(long)]
+    pub variant: Option<String>,
+    /// Seed of everything random in the run.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Train on these tasks only (comma-separated indices, e.g. `3` or `3,5`).
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Vec<u16>,
+    /// Training episodes of the whole run.
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// A TOML file of config fields (applied over the preset's defaults).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// `key=value` config overrides (TOML values), applied last.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+impl ConfigFlags {
+    /// The flags' names (`--preset`, ...), read from their clap definitions.
+    pub fn names() -> Vec<String> {
+        use clap::Args;
+        ConfigFlags::augment_args(clap::Command::new("train"))
+            .get_arguments()
+            .filter_map(|a| a.get_long().map(|l| format!("--{l}")))
+            .collect()
+    }
+}
+
 /// Resolve the config of `args`: the preset's defaults, then --config, then the flags, then
-/// --set; on --resume the run folder's config.toml, and config flags are refused.
+/// --set; on --resume the run folder's config.toml, and every config flag is refused.
 pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig, TrainError> {
     if args.resume {
-        if args.config.is_some()
-            || !args.set.is_empty()
-            || !args.tasks.is_empty()
-            || args.episodes.is_some()
-            || args.seed.is_some()
-        {
-            return Err(TrainError::Usage(
-                "--resume continues with the run's config.toml; do not pass --config, --set, --tasks, --episodes or --seed".into(),
-            ));
+        if args.config != ConfigFlags::default() {
+            return Err(TrainError::Usage(format!(
+                "--resume continues with the run's config.toml; do not pass {}",
+                ConfigFlags::names().join(", ")
+            )));
         }
         let path = args.out.join("config.toml");
         let text = std::fs::read_to_string(&path)
@@ -1254,52 +1392,63 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig, TrainError> {
         return TrainConfig::from_toml(&text)
             .map_err(|e| TrainError::Usage(format!("{}: {e}", path.display())));
     }
-    let preset = cawm_core::model::Preset::from_name(&args.preset).ok_or_else(|| {
+    let flags = &args.config;
+    let preset_name = flags.preset.as_deref().unwrap_or("small");
+    let preset = cawm_core::model::Preset::from_name(preset_name).ok_or_else(|| {
         TrainError::Usage(format!(
             "--preset {}: expected tiny, small or paper",
-            args.preset
+            excerpt(preset_name)
         ))
     })?;
-    let variant = Variant::from_name(&args.variant).ok_or_else(|| {
+    let variant_name = flags.variant.as_deref().unwrap_or("byol");
+    let variant = Variant::from_name(variant_name).ok_or_else(|| {
         TrainError::Usage(format!(
             "--variant {}: expected cawm, byol, oracle or noise",
-            args.variant
+            excerpt(variant_name)
         ))
     })?;
     let base = TrainConfig::new(preset, variant);
     let mut table: toml::Table = toml::from_str(&base.to_toml()).expect("defaults parse");
-    if let Some(path) = &args.config {
+    if let Some(path) = &flags.config {
         let text = std::fs::read_to_string(path)
             .map_err(|e| TrainError::Usage(format!("{}: {e}", path.display())))?;
         let over: toml::Table = toml::from_str(&text)
-            .map_err(|e| TrainError::Usage(format!("{}: {e}", path.display())))?;
+            .map_err(|e| TrainError::Usage(format!("{}: {}", path.display(), one_line(&e.to_string()))))?;
         table.extend(over);
     }
-    if let Some(seed) = args.seed {
+    if let Some(seed) = flags.seed {
         table.insert("seed".into(), toml::Value::Integer(seed as i64));
     }
-    if !args.tasks.is_empty() {
-        let v = args
+    if let Some(m) = &args.manifest {
+        table.insert(
+            "manifest".into(),
+            toml::Value::String(m.to_string_lossy().into_owned()),
+        );
+    }
+    if !flags.tasks.is_empty() {
+        let v = flags
             .tasks
             .iter()
             .map(|&t| toml::Value::Integer(t as i64))
             .collect();
         table.insert("tasks".into(), toml::Value::Array(v));
     }
-    if let Some(n) = args.episodes {
+    if let Some(n) = flags.episodes {
         table.insert("total_episodes".into(), toml::Value::Integer(n as i64));
     }
-    for kv in &args.set {
+    for kv in &flags.set {
+        let shown = excerpt(kv);
         let (k, v) = kv
             .split_once('=')
-            .ok_or_else(|| TrainError::Usage(format!("--set {kv}: expected KEY=VALUE")))?;
+            .ok_or_else(|| TrainError::Usage(format!("--set {shown}: expected KEY=VALUE")))?;
         let k = k.trim();
         let parsed: toml::Table = toml::from_str(&format!("v = {v}"))
             .or_else(|_| toml::from_str(&format!("v = {:?}", v)))
-            .map_err(|e| TrainError::Usage(format!("--set {kv}: {e}")))?;
+            .map_err(|e| TrainError::Usage(format!("--set {shown}: {}", one_line(&e.to_string()))))?;
         if !table.contains_key(k) {
             return Err(TrainError::Usage(format!(
-                "--set {kv}: no config field `{k}`"
+                "--set {shown}: no config field `{}`",
+                excerpt(k)
             )));
         }
         table.insert(k.to_string(), parsed["v"].clone());
@@ -1317,6 +1466,7 @@ pub fn run(args: &TrainArgs, log: &mut dyn Write) -> Result<(), TrainError> {
         resume: args.resume,
         stop_after_episodes: args.stop_after,
         progress: !args.quiet,
+        manifest: args.manifest.clone().filter(|_| args.resume),
     };
     train(&opts, log)?;
     Ok(())
@@ -1356,6 +1506,7 @@ mod tests {
             resume: false,
             stop_after_episodes: None,
             progress: false,
+            manifest: None,
         }
     }
 
@@ -1567,6 +1718,109 @@ mod tests {
     }
 
     #[test]
+    fn resume_refuses_every_config_flag() {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            args: TrainArgs,
+        }
+        use clap::{Args, Parser};
+        let names = ConfigFlags::names();
+        assert!(names.len() >= 7 && names.contains(&"--preset".to_string()));
+        let cmd = ConfigFlags::augment_args(clap::Command::new("train"));
+        for arg in cmd.get_arguments() {
+            let flag = format!("--{}", arg.get_long().unwrap());
+            let mut argv = vec!["train", "--out", "nowhere", "--resume", flag.as_str()];
+            if arg.get_action().takes_values() {
+                argv.push("1");
+            }
+            let cli = Cli::try_parse_from(&argv).unwrap();
+            let err = resolve_config(&cli.args).unwrap_err().to_string();
+            assert!(
+                err.contains("--resume continues") && err.contains(&flag),
+                "{flag}: {err}"
+            );
+        }
+        // Without config flags, resume reads the run (here: none there).
+        let cli = Cli::try_parse_from(["train", "--out", "nowhere", "--resume"]).unwrap();
+        assert!(matches!(
+            resolve_config(&cli.args),
+            Err(TrainError::Run(RunError::NothingToResume(_)))
+        ));
+    }
+
+    #[test]
+    fn a_nan_stops_training_with_the_last_good_checkpoint_loadable() {
+        let d = tempfile::tempdir().unwrap();
+        let mut o = tiny(d.path().join("r"));
+        // One optimizer step per update, of a size that makes the weights overflow at the
+        // next forward pass: the first update is finite, the second is not.
+        o.config.learning_rate = 1e30;
+        o.config.update_epochs = 1;
+        o.config.minibatch_steps = 4096;
+        o.config.total_episodes = 64;
+        let err = train(&o, &mut Vec::new()).unwrap_err();
+        let ckpt = o.out.join("checkpoints/ckpt-00000016.bin");
+        match &err {
+            TrainError::Diverged {
+                episodes,
+                last_good,
+                ..
+            } => {
+                assert_eq!(*episodes, 32, "{err}");
+                assert_eq!(last_good.as_deref(), Some(ckpt.as_path()), "{err}");
+            }
+            other => panic!("{other}"),
+        }
+        let msg = err.to_string();
+        assert!(msg.contains("not finite") && msg.contains("ckpt-00000016.bin"), "{msg}");
+        assert_eq!(RunDir::existing(&o.out).unwrap().checkpoints().unwrap().len(), 1);
+        load_agent(&o.out).expect("the last good checkpoint loads");
+    }
+
+    #[test]
+    fn a_failed_start_leaves_nothing_and_the_same_command_then_works() {
+        let d = tempfile::tempdir().unwrap();
+        let mut o = tiny_variant(d.path().join("r"), Variant::Cawm);
+        o.config.context_weights = d.path().join("missing.safetensors").display().to_string();
+        let err = train(&o, &mut Vec::new()).unwrap_err().to_string();
+        assert!(err.contains("missing.safetensors"), "{err}");
+        assert!(!o.out.exists(), "nothing left behind");
+        // An existing empty folder stays, and stays empty.
+        std::fs::create_dir(&o.out).unwrap();
+        assert!(train(&o, &mut Vec::new()).is_err());
+        assert_eq!(std::fs::read_dir(&o.out).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn a_run_records_its_manifest_absolutely_and_resume_can_point_elsewhere() {
+        let d = tempfile::tempdir().unwrap();
+        // A manifest of its own, naming the repository's scenes absolutely, so it can move.
+        let text = std::fs::read_to_string(manifest()).unwrap();
+        let scenes = manifest().parent().unwrap().canonicalize().unwrap();
+        let text = text.replace("scene = \"", &format!("scene = \"{}/", scenes.display()));
+        let first = d.path().join("first.toml");
+        std::fs::write(&first, &text).unwrap();
+        let mut o = tiny(d.path().join("r"));
+        o.config.manifest = first.clone();
+        o.stop_after_episodes = Some(16);
+        assert!(train(&o, &mut Vec::new()).unwrap().is_none());
+        let saved = std::fs::read_to_string(o.out.join("config.toml")).unwrap();
+        let saved = TrainConfig::from_toml(&saved).unwrap();
+        assert!(saved.manifest.is_absolute(), "{}", saved.manifest.display());
+        // The manifest moves: resume names the missing file; --manifest points at the new one.
+        let moved = d.path().join("moved.toml");
+        std::fs::rename(&first, &moved).unwrap();
+        o.config = saved;
+        o.resume = true;
+        o.stop_after_episodes = None;
+        let err = train(&o, &mut Vec::new()).unwrap_err().to_string();
+        assert!(err.contains("first.toml"), "{err}");
+        o.manifest = Some(moved);
+        train(&o, &mut Vec::new()).unwrap().unwrap();
+    }
+
+    #[test]
     fn bad_configs_and_folders_are_refused_before_any_work() {
         let d = tempfile::tempdir().unwrap();
         let mut opts = tiny(d.path().join("r"));
@@ -1581,15 +1835,18 @@ mod tests {
             TrainError::Run(RunError::NothingToResume(_))
         ));
         let args = |set: &[&str]| TrainArgs {
-            preset: "tiny".into(),
-            variant: "byol".into(),
-            seed: Some(3),
+            config: ConfigFlags {
+                preset: Some("tiny".into()),
+                variant: Some("byol".into()),
+                seed: Some(3),
+                tasks: vec![3],
+                episodes: Some(16),
+                config: None,
+                set: set.iter().map(|s| s.to_string()).collect(),
+            },
             out: d.path().join("x"),
-            tasks: vec![3],
-            episodes: Some(16),
             resume: false,
-            config: None,
-            set: set.iter().map(|s| s.to_string()).collect(),
+            manifest: None,
             stop_after: None,
             quiet: true,
         };

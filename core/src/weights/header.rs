@@ -3,7 +3,7 @@
 //! [`Header::parse`] checks the framing and the whole JSON syntax once; [`Header::entries`] then
 //! walks the tensor entries again without allocating (a lookup is a linear scan of a few KiB).
 
-use super::json::{JsonError, JsonErrorKind, MAX_METADATA, MAX_RANK, Scanner};
+use super::json::{JsonError, JsonErrorKind, MAX_METADATA, MAX_RANK, Scanner, same_string};
 use super::{MAX_HEADER_LEN, WeightsError};
 use core::fmt;
 
@@ -224,14 +224,16 @@ impl<'a> Header<'a> {
         })
     }
 
-    /// The value of a `__metadata__` key, raw; `None` when absent.
+    /// The value of a `__metadata__` key (matched after decoding escapes), raw; `None` when
+    /// absent. Keys are unique (checked by [`Header::parse`]).
     pub fn metadata(&self, key: &str) -> Option<&'a str> {
         let mut sc = Scanner::new(self.metadata?);
         let mut found = None;
-        for_each_pair(&mut sc, |k, v| {
-            if found.is_none() && k == key {
+        for_each_pair(&mut sc, |k, v, _| {
+            if found.is_none() && same_string(k, key) {
                 found = Some(v);
             }
+            Ok(())
         })
         .ok()?;
         found
@@ -250,10 +252,11 @@ impl<'a> Header<'a> {
     }
 }
 
-/// `{"k": "v", ...}` with string values, each pair given to `f`; at most [`MAX_METADATA`].
+/// `{"k": "v", ...}` with string values, each pair given to `f` with the key's offset; at most
+/// [`MAX_METADATA`].
 fn for_each_pair<'a>(
     sc: &mut Scanner<'a>,
-    mut f: impl FnMut(&'a str, &'a str),
+    mut f: impl FnMut(&'a str, &'a str, usize) -> Result<(), JsonError>,
 ) -> Result<(), JsonError> {
     sc.expect(b'{')?;
     if sc.eat(b'}')? {
@@ -261,6 +264,8 @@ fn for_each_pair<'a>(
     }
     let mut n = 0;
     loop {
+        sc.skip_ws();
+        let key_at = sc.pos();
         let k = sc.string()?;
         sc.expect(b':')?;
         if sc.peek()? != b'"' {
@@ -271,7 +276,7 @@ fn for_each_pair<'a>(
         if n > MAX_METADATA {
             return Err(sc.error(JsonErrorKind::TooManyMetadata));
         }
-        f(k, v);
+        f(k, v, key_at)?;
         if !sc.comma_or(b'}')? {
             return Ok(());
         }
@@ -319,7 +324,24 @@ impl<'a> RawEntries<'a> {
         sc.expect(b':')?;
         if name == "__metadata__" {
             let start = sc.pos();
-            for_each_pair(sc, |_, _| {})?;
+            // A key given twice is read as its first value by one reader and its last by another
+            // (serde_json, Python's safetensors): refused, so every reader sees one file.
+            let mut keys = [""; MAX_METADATA];
+            let mut n = 0;
+            for_each_pair(sc, |k, _, at| {
+                if keys[..n].iter().any(|p| same_string(p, k)) {
+                    return Err(JsonError {
+                        offset: at,
+                        kind: JsonErrorKind::DuplicateField,
+                    });
+                }
+                // `for_each_pair` stops before the (MAX_METADATA + 1)-th pair.
+                if let Some(slot) = keys.get_mut(n) {
+                    *slot = k;
+                    n += 1;
+                }
+                Ok(())
+            })?;
             // `start` and the position after `}` are ASCII boundaries of the text.
             return Ok(Some(RawEntry::Metadata(
                 sc.since(start)
@@ -417,6 +439,49 @@ impl<'a> Iterator for RawEntries<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Metadata keys written plainly or with an escaped first letter: the header parses
+        /// exactly when no two keys decode to the same text.
+        #[test]
+        fn metadata_keys_given_twice_in_any_spelling_are_refused(
+            keys in proptest::collection::vec(("[a-c]{1,3}", any::<bool>()), 1..6)
+        ) {
+            let mut json = std::string::String::from(r#"{"__metadata__":{"#);
+            for (i, (k, escaped)) in keys.iter().enumerate() {
+                if i > 0 {
+                    json.push(',');
+                }
+                let spelled = if *escaped {
+                    std::format!("\\u{:04x}{}", u32::from(k.as_bytes()[0]), &k[1..])
+                } else {
+                    k.clone()
+                };
+                json.push_str(&std::format!(r#""{spelled}":"v{i}""#));
+            }
+            json.push_str("}}");
+            let distinct = keys
+                .iter()
+                .enumerate()
+                .all(|(i, (k, _))| keys[..i].iter().all(|(p, _)| p != k));
+            let f = file(&json);
+            match Header::parse(&f[..8 + json.len()]) {
+                Ok(h) => {
+                    prop_assert!(distinct, "{json}");
+                    for (i, (k, _)) in keys.iter().enumerate() {
+                        let want = std::format!("v{i}");
+                        prop_assert_eq!(h.metadata(k), Some(want.as_str()));
+                    }
+                }
+                Err(WeightsError::Json(e)) => {
+                    prop_assert!(!distinct, "{json}");
+                    prop_assert_eq!(e.kind, JsonErrorKind::DuplicateField);
+                }
+                Err(other) => prop_assert!(false, "{json}: {other:?}"),
+            }
+        }
+    }
 
     fn file(json: &str) -> [u8; 512] {
         let mut f = [0u8; 512];
@@ -433,6 +498,7 @@ mod tests {
         let h = Header::parse(&f[..8 + json.len() + 26]).unwrap();
         assert_eq!(h.metadata("preset"), Some("tiny"));
         assert_eq!(h.metadata("nope"), None);
+        assert_eq!(h.metadata("x"), Some("y"));
         let mut it = h.entries();
         let a = it.next().unwrap();
         assert_eq!(
@@ -470,6 +536,14 @@ mod tests {
             ),
             (
                 r#"{"__metadata__":{},"__metadata__":{}}"#,
+                JsonErrorKind::DuplicateField,
+            ),
+            (
+                r#"{"__metadata__":{"precision":"f32","precision":"q8"}}"#,
+                JsonErrorKind::DuplicateField,
+            ),
+            (
+                r#"{"__metadata__":{"format_version":"1","\u0066ormat_version":"2"}}"#,
                 JsonErrorKind::DuplicateField,
             ),
             (r#"{} x"#, JsonErrorKind::TrailingData),

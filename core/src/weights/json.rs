@@ -29,7 +29,8 @@ pub enum JsonErrorKind {
     TrailingData,
     /// A tensor entry field other than `dtype`, `shape`, `data_offsets`.
     UnknownField,
-    /// A tensor entry field given twice, or `__metadata__` given twice.
+    /// A tensor entry field given twice, `__metadata__` given twice, or a `__metadata__` key
+    /// given twice (compared after decoding escapes, as every other JSON reader sees them).
     DuplicateField,
     /// A tensor entry without one of its three fields.
     MissingField,
@@ -277,9 +278,73 @@ impl<'a> Scanner<'a> {
     }
 }
 
+/// The characters of a raw string (as [`Scanner::string`] returns it) with its escapes decoded,
+/// as any JSON reader sees them; a lone surrogate decodes to U+FFFD.
+fn unescaped(raw: &str) -> impl Iterator<Item = char> + '_ {
+    let mut rest = raw.chars();
+    let hex4 = |rest: &mut core::str::Chars<'_>| -> Option<u32> {
+        (0..4).try_fold(0u32, |v, _| Some(v * 16 + rest.next()?.to_digit(16)?))
+    };
+    core::iter::from_fn(move || {
+        let c = rest.next()?;
+        if c != '\\' {
+            return Some(c);
+        }
+        Some(match rest.next()? {
+            'b' => '\u{8}',
+            'f' => '\u{c}',
+            'n' => '\n',
+            'r' => '\r',
+            't' => '\t',
+            'u' => {
+                let hi = hex4(&mut rest).unwrap_or(0xFFFD);
+                if (0xD800..0xDC00).contains(&hi) {
+                    // A high surrogate pairs with a following `\uDC00..\uDFFF`.
+                    let mut ahead = rest.clone();
+                    let lo = (ahead.next() == Some('\\') && ahead.next() == Some('u'))
+                        .then(|| hex4(&mut ahead))
+                        .flatten()
+                        .filter(|lo| (0xDC00..0xE000).contains(lo));
+                    match lo {
+                        Some(lo) => {
+                            rest = ahead;
+                            char::from_u32(0x10000 + ((hi - 0xD800) << 10) + (lo - 0xDC00))
+                                .unwrap_or('\u{FFFD}')
+                        }
+                        None => '\u{FFFD}',
+                    }
+                } else {
+                    char::from_u32(hi).unwrap_or('\u{FFFD}')
+                }
+            }
+            other => other,
+        })
+    })
+}
+
+/// Whether two raw strings are the same text once their escapes are decoded (`"a"` and
+/// `"\u0061"` are one key to Python's `json` and to serde_json, so they are one key here).
+pub(crate) fn same_string(a: &str, b: &str) -> bool {
+    if !a.contains('\\') && !b.contains('\\') {
+        return a == b;
+    }
+    unescaped(a).eq(unescaped(b))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn escaped_and_plain_spellings_are_the_same_string() {
+        assert!(same_string("format_version", r"\u0066ormat_version"));
+        assert!(same_string(r"a\nb", "a\nb"));
+        assert!(same_string(r"\ud83d\ude00", "\u{1F600}"));
+        assert!(same_string(r"\/", "/"));
+        assert!(!same_string("precision", "precisioN"));
+        assert!(!same_string(r"\u0070", "pp"));
+        assert!(!same_string("ab", "a"));
+    }
 
     #[test]
     fn strings_keep_escapes_raw_and_reject_bad_ones() {

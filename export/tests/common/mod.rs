@@ -44,6 +44,7 @@ pub fn tiny_run_of(dir: &Path, name: &str, variant: Variant) -> PathBuf {
         resume: false,
         stop_after_episodes: None,
         progress: false,
+        manifest: None,
     };
     train(&opts, &mut std::io::sink()).expect("the tiny run trains");
     out
