@@ -118,8 +118,8 @@ pub fn read_manifest(path: &Path) -> Result<Vec<TaskSpec>, AssetError> {
         path: path.to_path_buf(),
         message,
     };
-    let file: ManifestFile = toml::from_str(&text)
-        .map_err(|e| malformed(crate::excerpt::one_line(&e.to_string())))?;
+    let file: ManifestFile =
+        toml::from_str(&text).map_err(|e| malformed(crate::excerpt::one_line(&e.to_string())))?;
     if file.version != MANIFEST_VERSION {
         return Err(malformed(std::format!(
             "version {} is not supported (this build reads version {MANIFEST_VERSION})",
@@ -226,7 +226,9 @@ fn jpeg_is_whole(bytes: &[u8]) -> Result<(), String> {
                 let len = bytes.get(i..i + 2).ok_or_else(truncated)?;
                 let len = usize::from(u16::from_be_bytes([len[0], len[1]]));
                 if len < 2 {
-                    return Err(std::format!("JPEG byte {i}: segment length {len} (corrupt)"));
+                    return Err(std::format!(
+                        "JPEG byte {i}: segment length {len} (corrupt)"
+                    ));
                 }
                 i += len;
                 if i > bytes.len() {
@@ -237,7 +239,10 @@ fn jpeg_is_whole(bytes: &[u8]) -> Result<(), String> {
                     // Entropy-coded data runs to the next marker other than a stuffed 0xFF00
                     // or a restart marker.
                     loop {
-                        let at = i + bytes[i..].iter().position(|&b| b == 0xFF).ok_or_else(truncated)?;
+                        let at = i + bytes[i..]
+                            .iter()
+                            .position(|&b| b == 0xFF)
+                            .ok_or_else(truncated)?;
                         match *bytes.get(at + 1).ok_or_else(truncated)? {
                             0x00 | 0xD0..=0xD7 => i = at + 2,
                             0xFF => i = at + 1,
@@ -406,7 +411,9 @@ mod tests {
         let mut trailing = whole.clone();
         trailing.extend_from_slice(b"camera trailer");
         assert!(load_jpeg(&trailing).is_ok());
-        let e = load_jpeg(&whole[..whole.len() / 2]).unwrap_err().to_string();
+        let e = load_jpeg(&whole[..whole.len() / 2])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("a.jpg") && e.contains("truncated"), "{e}");
     }
 

@@ -61,8 +61,14 @@ mod tests {
 
     #[test]
     fn multi_line_messages_become_one_short_line() {
-        let m = std::format!("TOML parse error at line 1\n  |\n1 | {}\n  |  ^\nbad", "y".repeat(500));
+        let m = std::format!(
+            "TOML parse error at line 1\n  |\n1 | {}\n  |  ^\nbad",
+            "y".repeat(500)
+        );
         let l = one_line(&m);
-        assert!(!l.contains('\n') && l.len() < 200 && l.ends_with("| bad"), "{l}");
+        assert!(
+            !l.contains('\n') && l.len() < 200 && l.ends_with("| bad"),
+            "{l}"
+        );
     }
 }

@@ -96,13 +96,12 @@ impl Source {
 }
 
 fn precision(name: &str) -> Result<Precision, ExportError> {
-    Precision::from_name(name)
-        .ok_or_else(|| {
-            ExportError::Usage(format!(
-                "--precision {}: expected f32, f16 or q8",
-                cawm_core::excerpt::excerpt(name)
-            ))
-        })
+    Precision::from_name(name).ok_or_else(|| {
+        ExportError::Usage(format!(
+            "--precision {}: expected f32, f16 or q8",
+            cawm_core::excerpt::excerpt(name)
+        ))
+    })
 }
 
 fn read(path: &Path) -> Result<Vec<u8>, ExportError> {

@@ -356,7 +356,10 @@ fn inspect_refuses_garbage_and_reports_what_the_core_refuses() {
     // A metadata key given twice is refused (Python's safetensors would read the last value,
     // a first-match reader the first).
     for key in ["precision", "format_version"] {
-        let meta = [(key.to_string(), "f32".to_string()), (key.to_string(), "q8".to_string())];
+        let meta = [
+            (key.to_string(), "f32".to_string()),
+            (key.to_string(), "q8".to_string()),
+        ];
         let bytes = cawm_export::file::encode(&[cawm_export::file::StoredTensor::f32(&t)], &meta);
         let dup = dir.path().join("dup.safetensors");
         fs::write(&dup, bytes).unwrap();

@@ -39,19 +39,19 @@ use burn::tensor::{Bytes, Device, Int, Tensor, TensorData};
 use cawm_core::env::{
     Cell, NUM_CELLS, OBS_LEN, Observation, Task, TaskId, foveate, hwc_to_chw_f32,
 };
-use cawm_core::model::{ModelArch, Variant};
 use cawm_core::excerpt::{excerpt, one_line};
+use cawm_core::model::{ModelArch, Variant};
 use cawm_core::rng::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::config::TrainConfig;
 use crate::dino::{batch_loss, teacher_momentum, update_center};
+use crate::finite::{first_non_finite, record_error};
 use crate::grad::clip_grad_norm;
 use crate::nn::context::{DinoNet, DinoNetConfig, OracleEmbedding, context_of};
 use crate::nn::{ema_copy, ema_update};
 use crate::probe::{argmax_rows, distinct, nearest_centroid_accuracy, nmi};
 use crate::rollout::{EpisodeRecord, SeqBatch, to_vec};
-use crate::finite::{first_non_finite, record_error};
 use crate::run::{decode_sections, encode_sections, read_state_section, state_section};
 
 /// One initial observation by its pixel address: the scene it was rendered from and the cell.
@@ -1010,7 +1010,10 @@ mod tests {
             .unwrap();
         let err = d.load_encoder(&bad).unwrap_err();
         assert!(err.contains("wrong.safetensors"), "{err}");
-        assert!(!err.contains('\n') && err.len() < 400, "one short line: {err}");
+        assert!(
+            !err.contains('\n') && err.len() < 400,
+            "one short line: {err}"
+        );
         // A NaN anywhere in the file is refused, naming the file and the tensor.
         let mut bytes = std::fs::read(&path).unwrap();
         let header = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;

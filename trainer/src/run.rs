@@ -525,17 +525,28 @@ mod tests {
         fs::create_dir(&target).unwrap();
         fs::write(target.join("keep"), b"x").unwrap();
         assert!(write_atomic(&target, b"new").is_err());
-        let names: Vec<_> = fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let names: Vec<_> = fs::read_dir(d.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         assert_eq!(names, vec![std::ffi::OsString::from("busy")]);
         // A kill mid-write leaves `.NAME.PID.tmp`: removed when the run is opened again;
         // other dot-files are not touched.
         let run = RunDir::open(&d.path().join("r"), false).unwrap();
         write_atomic(&run.config_path(), b"seed = 0\n").unwrap();
-        fs::write(run.checkpoints_dir().join(".ckpt-00000008.bin.4242.tmp"), b"half").unwrap();
+        fs::write(
+            run.checkpoints_dir().join(".ckpt-00000008.bin.4242.tmp"),
+            b"half",
+        )
+        .unwrap();
         fs::write(run.root().join(".metrics.csv.17.tmp"), b"half").unwrap();
         fs::write(run.root().join(".keep.tmp"), b"mine").unwrap();
         RunDir::open(run.root(), true).unwrap();
-        assert!(!run.checkpoints_dir().join(".ckpt-00000008.bin.4242.tmp").exists());
+        assert!(
+            !run.checkpoints_dir()
+                .join(".ckpt-00000008.bin.4242.tmp")
+                .exists()
+        );
         assert!(!run.root().join(".metrics.csv.17.tmp").exists());
         assert!(run.root().join(".keep.tmp").exists());
     }
@@ -589,7 +600,11 @@ mod tests {
         fs::create_dir(&root).unwrap();
         let run = RunDir::open(&root, false).unwrap();
         run.discard(false);
-        assert_eq!(fs::read_dir(&root).unwrap().count(), 0, "an existing folder stays, empty");
+        assert_eq!(
+            fs::read_dir(&root).unwrap().count(),
+            0,
+            "an existing folder stays, empty"
+        );
     }
 
     #[test]

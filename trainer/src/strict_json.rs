@@ -94,7 +94,9 @@ mod tests {
     #[test]
     fn a_key_given_twice_is_refused_at_any_depth_with_its_line() {
         assert!(from_str::<Value>(r#"{"a":1,"b":[{"c":2}]}"#).is_ok());
-        let e = from_str::<Value>("{\"a\":1,\n\"a\":2}").unwrap_err().to_string();
+        let e = from_str::<Value>("{\"a\":1,\n\"a\":2}")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("`a` given twice") && e.contains("line 2"), "{e}");
         let e = from_str::<Value>(r#"{"x":[{"task":3,"task":5}]}"#).unwrap_err();
         assert!(e.to_string().contains("`task` given twice"), "{e}");

@@ -56,9 +56,8 @@ use crate::byol::{
 use crate::config::{ConfigError, TrainConfig};
 use crate::context::{ContextLearner, ContextMetrics, InferenceContext};
 use crate::evaluate::{EvalReport, Policy, References, evaluate};
-use crate::gae::{GaeInput, gae};
 use crate::finite::{first_non_finite, record_error};
-use cawm_core::excerpt::{excerpt, one_line};
+use crate::gae::{GaeInput, gae};
 use crate::grad::{clip_grad_norm, global_grad_norm};
 use crate::nn::{Agent, Encoder, EncoderConfig, LstmSequence, LstmState, ema_copy, ema_update};
 use crate::nn::{encode_with, init_agent};
@@ -72,6 +71,7 @@ use crate::run::{
     state_section, write_atomic, write_metrics_csv,
 };
 use crate::shortcut::ShortcutReplay;
+use cawm_core::excerpt::{excerpt, one_line};
 
 /// Why a training run could not start or go on.
 #[derive(Debug, thiserror::Error)]
@@ -1412,8 +1412,9 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig, TrainError> {
     if let Some(path) = &flags.config {
         let text = std::fs::read_to_string(path)
             .map_err(|e| TrainError::Usage(format!("{}: {e}", path.display())))?;
-        let over: toml::Table = toml::from_str(&text)
-            .map_err(|e| TrainError::Usage(format!("{}: {}", path.display(), one_line(&e.to_string()))))?;
+        let over: toml::Table = toml::from_str(&text).map_err(|e| {
+            TrainError::Usage(format!("{}: {}", path.display(), one_line(&e.to_string())))
+        })?;
         table.extend(over);
     }
     if let Some(seed) = flags.seed {
@@ -1444,7 +1445,9 @@ pub fn resolve_config(args: &TrainArgs) -> Result<TrainConfig, TrainError> {
         let k = k.trim();
         let parsed: toml::Table = toml::from_str(&format!("v = {v}"))
             .or_else(|_| toml::from_str(&format!("v = {:?}", v)))
-            .map_err(|e| TrainError::Usage(format!("--set {shown}: {}", one_line(&e.to_string()))))?;
+            .map_err(|e| {
+                TrainError::Usage(format!("--set {shown}: {}", one_line(&e.to_string())))
+            })?;
         if !table.contains_key(k) {
             return Err(TrainError::Usage(format!(
                 "--set {shown}: no config field `{}`",
@@ -1773,8 +1776,18 @@ mod tests {
             other => panic!("{other}"),
         }
         let msg = err.to_string();
-        assert!(msg.contains("not finite") && msg.contains("ckpt-00000016.bin"), "{msg}");
-        assert_eq!(RunDir::existing(&o.out).unwrap().checkpoints().unwrap().len(), 1);
+        assert!(
+            msg.contains("not finite") && msg.contains("ckpt-00000016.bin"),
+            "{msg}"
+        );
+        assert_eq!(
+            RunDir::existing(&o.out)
+                .unwrap()
+                .checkpoints()
+                .unwrap()
+                .len(),
+            1
+        );
         load_agent(&o.out).expect("the last good checkpoint loads");
     }
 
