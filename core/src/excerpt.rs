@@ -55,7 +55,8 @@ mod tests {
         assert!(e.len() < 100 && e.ends_with("... (10000000 bytes)"), "{e}");
         assert_eq!(excerpt("a\nb"), "a\\nb");
         // Cut at a character boundary.
-        let e = excerpt(&"é".repeat(100));
+        let accents = "é".repeat(100);
+        let e = excerpt(&accents);
         assert!(e.starts_with(&"é".repeat(EXCERPT_CHARS)), "{e}");
     }
 
