@@ -56,7 +56,7 @@ fn main() {
     let glimpse: Vec<u8> = (0..84 * 84 * 3).map(|_| rng.below(256) as u8).collect();
     println!(
         "kernel path {}; EfficientNet-Lite0 context inference (84x84 glimpse)   p50 ms   p99 ms   max ms   (n = {runs})",
-        cawm_core::KERNEL_PATH
+        cawm_core::kernel_path()
     );
     for precision in ["f32", "f16"] {
         let file = random_file(precision, 1);

@@ -1497,8 +1497,9 @@ mod tests {
         fake_run(&a, &spec("noise", 0), 0.2, &[(8.0, 0.1), (16.0, 0.1)]);
         fake_run(&a, &spec("noise", 1), 0.3, &[(8.0, 0.0), (16.0, 0.3)]);
         let outcomes = run(&a, &mut Vec::new()).unwrap();
+        // A summary-only pass reports finished runs as finished (as `--summarize` does).
         assert!(
-            outcomes.iter().all(|o| o.status == "skipped"),
+            outcomes.iter().all(|o| o.status == "finished"),
             "{outcomes:?}"
         );
         let json: Summary =

@@ -55,7 +55,7 @@ pub struct SlurmArgs {
     #[arg(long)]
     pub mem: Option<String>,
     /// Any other sbatch option, one `#SBATCH` line each (e.g. `--account=lab`, `--gres=gpu:1`).
-    #[arg(long = "sbatch", value_name = "OPTION")]
+    #[arg(long = "sbatch", value_name = "OPTION", allow_hyphen_values = true)]
     pub sbatch: Vec<String>,
 }
 

@@ -602,7 +602,7 @@ fn train_in(
             p.wall_s += started.elapsed().as_secs_f64();
             p.rows.push(metrics_row(&p, &report, &quality));
             write_metrics_csv(&run.metrics_path(), &p.rows)?;
-            draw_curve(&run, &p.rows, &references, cfg)?;
+            draw_curve(run, &p.rows, &references, cfg)?;
         } else {
             p.wall_s += started.elapsed().as_secs_f64();
         }
@@ -1892,6 +1892,7 @@ mod tests {
                 tasks: vec![3],
                 episodes: Some(16),
                 config: None,
+                device: None,
                 set: set.iter().map(|s| s.to_string()).collect(),
             },
             out: d.path().join("x"),
