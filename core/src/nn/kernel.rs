@@ -46,7 +46,9 @@ pub(crate) trait Kernels {
         w: [&[u8]; MR],
         xs: [&[f32]; NR],
     ) -> [[f32; NR]; MR];
-    /// `R` dot products of `i8` rows with `i16` values (`nn::q8::dot::dot_rows`).
+    /// `R` dot products of `i8` rows with `i16` values (`nn::q8::dot::dot_rows`; off x86_64 that
+    /// calls the baseline directly).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     fn dot_rows<const R: usize>(w: [&[i8]; R], x: &[i16]) -> [i32; R];
     /// The `MR x NR` dot products of `i8` rows with `u8` rows (`nn::q8::dot::dot_u8_tile`).
     fn dot_u8_tile<const MR: usize, const NR: usize>(
@@ -95,6 +97,8 @@ macro_rules! multiversion {
         $(-> $ret:ty)? $body:block) => {
         $(#[$meta])*
         $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            // `KernelPath` is named only by the x86_64 arms.
+            #[allow(unused_imports)]
             use $crate::nn::kernel_path::{KernelPath, kernel_path};
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2,fma,f16c")]

@@ -14,7 +14,9 @@
 //! layer compiled per path (`multiversion!`) calls its path's [`Kernels`] directly. The shared
 //! test checks every path the CPU has against the scalar reference, for equality.
 
-use crate::nn::kernel::{KernelPath, kernel_path};
+#[cfg(target_arch = "x86_64")]
+use crate::nn::kernel::KernelPath;
+use crate::nn::kernel::kernel_path;
 
 /// Elements per block: one 128-bit vector of `i16`.
 const B: usize = 8;
