@@ -282,3 +282,126 @@ fn missing_or_misshapen_context_tensors_are_refused_by_name() {
         })
     );
 }
+
+/// `cawm` with `context_encoder = "efficientnet-lite0"` (at 84 and at 224): `c_task` is the
+/// layer norm of the adapter on the frozen backbone's pooled feature, the same backbone forward
+/// as the standalone classifier (`agent::efficientnet`, checked against ImageNet classes in
+/// `tests/efficientnet.rs`); f16 runs it too; q8 is refused by name; the metadata names it.
+#[test]
+fn cawm_with_efficientnet_lite0_infers_c_task_through_the_frozen_backbone_and_the_adapter() {
+    use cawm_core::agent::efficientnet::{efficientnet_features, efficientnet_workspace_len};
+    use cawm_core::model::{ContextEncoderKind, EfficientNetArch};
+    use cawm_core::weights::{EfficientNetWeights, Unsupported};
+    for side in [84, 224] {
+        let kind = ContextEncoderKind::EfficientNetLite0 { side };
+        let arch = ModelArch::new(Preset::Small, Variant::Cawm).with_context_encoder(kind);
+        let entries = random_weights(&arch, 8);
+        let meta = metadata(&arch, Precision::F32);
+        assert_eq!(
+            meta.get("context_encoder").map(String::as_str),
+            Some(kind.name())
+        );
+        let file = write(&entries, &meta);
+        let weights = Weights::from_bytes(&file).unwrap();
+        assert_eq!(weights.arch(), &arch, "the metadata gives the encoder back");
+
+        // The reference: the same backbone tensors as a classifier file (with any fc).
+        let mut classifier: Vec<Entry> = entries
+            .iter()
+            .filter(|e| e.name.starts_with("context.encoder.") && !e.name.contains("adapter"))
+            .map(|e| Entry {
+                name: e.name.replace("context.encoder.", "efficientnet."),
+                ..e.clone()
+            })
+            .collect();
+        let net = EfficientNetArch::LITE0;
+        for (name, shape) in [
+            (
+                "efficientnet.fc.w",
+                vec![net.num_classes, net.head_channels],
+            ),
+            ("efficientnet.fc.b", vec![net.num_classes]),
+        ] {
+            let n = shape.iter().product();
+            classifier.push(Entry {
+                name: name.into(),
+                dtype: "F32".into(),
+                shape,
+                values: vec![0.01; n],
+            });
+        }
+        let mut cmeta = std::collections::BTreeMap::new();
+        cmeta.insert("architecture".to_string(), "efficientnet-lite0".to_string());
+        cmeta.insert("precision".to_string(), "f32".to_string());
+        let cfile = write(&classifier, &cmeta);
+        let cweights = EfficientNetWeights::from_bytes(&cfile).unwrap();
+        let adapter = |suffix: &str| {
+            entries
+                .iter()
+                .find(|e| e.name == format!("context.encoder.adapter.{suffix}"))
+                .unwrap()
+                .values
+                .clone()
+        };
+        let (aw, ab) = (adapter("w"), adapter("b"));
+
+        let mut ws = vec![0.0; workspace_len(&arch)];
+        let mut agent = Agent::new(weights, &mut ws).unwrap();
+        let mut ews = vec![0.0; efficientnet_workspace_len(side)];
+        for o in glimpses(9, 2) {
+            let mut feature = vec![0.0; net.feature_dim()];
+            efficientnet_features(&cweights, &o, 84, side, &mut ews, &mut feature).unwrap();
+            assert!(feature.iter().any(|&v| v != 0.0), "a live backbone");
+            let p: Vec<f64> = (0..arch.context_dim)
+                .map(|r| {
+                    let row = &aw[r * feature.len()..(r + 1) * feature.len()];
+                    ab[r] as f64
+                        + row
+                            .iter()
+                            .zip(&feature)
+                            .map(|(&w, &x)| w as f64 * x as f64)
+                            .sum::<f64>()
+                })
+                .collect();
+            let d = p.len() as f64;
+            let mean = p.iter().sum::<f64>() / d;
+            let var = p.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / d;
+            let inv = 1.0 / (var + cawm_core::model::LAYER_NORM_EPS as f64).sqrt();
+            let want: Vec<f32> = p.iter().map(|v| ((v - mean) * inv) as f32).collect();
+            agent.begin_episode(&o).unwrap();
+            let err = max_rel_err(agent.context(), &want);
+            assert!(err < 1e-4, "side {side}: c_task off by {err}");
+            agent.decide(&o).unwrap();
+        }
+
+        // f16 storage runs the same path (f32 accumulation): close to the f32 context.
+        let f16_file = write(&as_f16(&entries), &metadata(&arch, Precision::F16));
+        let mut ws16 = vec![0.0; workspace_len_for(&arch, Precision::F16)];
+        let mut a16 = Agent::new(Weights::from_bytes(&f16_file).unwrap(), &mut ws16).unwrap();
+        let o = glimpses(9, 1).remove(0);
+        a16.begin_episode(&o).unwrap();
+        let mut a32 = Agent::new(Weights::from_bytes(&file).unwrap(), &mut ws).unwrap();
+        a32.begin_episode(&o).unwrap();
+        let err = max_rel_err(a16.context(), a32.context());
+        assert!(err < 0.1, "side {side}: f16 c_task off by {err}");
+
+        // q8: refused, saying why.
+        let q8 = write(&entries[..1], &metadata(&arch, Precision::Q8));
+        assert_eq!(
+            Weights::from_bytes(&q8).err(),
+            Some(WeightsError::Unsupported(Unsupported::Q8Depthwise))
+        );
+    }
+    // A file that names an unknown encoder, or names one for a variant without it, is refused.
+    let arch = ModelArch::new(Preset::Small, Variant::Byol);
+    let mut meta = metadata(&arch, Precision::F32);
+    meta.insert("context_encoder".into(), "efficientnet-lite0".into());
+    let file = write(&random_weights(&arch, 1), &meta);
+    assert!(matches!(
+        Weights::from_bytes(&file),
+        Err(WeightsError::Metadata {
+            key: "context_encoder",
+            ..
+        })
+    ));
+}

@@ -14,6 +14,8 @@
 //! | ResNet `encoder.stem`, `encoder.layer{l}.{j}.{conv1,conv2,down}` | `ConvBn` | BatchNorm folded ([`crate::fold`]) |
 //! | `context.encoder.conv{i}` (`cawm`) | `PooledConvEncoder::conv[i]` of the network that gives `c_task` (teacher or student) | none (no BatchNorm) |
 //! | `context.encoder.stem`, `.layer{l}.{j}.*` (`cawm`, `paper`) | its ResNet-18's `ConvBn` | BatchNorm folded, as the encoder's |
+//! | `context.encoder.{stem, blocks.{i}.{expand,depthwise,project}, head}` (`cawm`, `context_encoder = "efficientnet-lite0"`) | the frozen `EfficientNet`'s `SameConv` | none (BatchNorm folded at load) |
+//! | `context.encoder.adapter` | `PretrainedEncoder::adapter` | transposed |
 //! | `context.oracle.w` `[256, d]` (`oracle`) | `OracleEmbedding::table` | none |
 //!
 //! A missing bias is written as zeros (the file always has one).
@@ -24,7 +26,8 @@ use burn::nn::{Embedding, LayerNorm, Linear};
 use burn::tensor::Tensor;
 use cawm_core::model::{ModelArch, TensorSpec};
 use cawm_trainer::context::InferenceContext;
-use cawm_trainer::nn::context::ContextEncoder;
+use cawm_trainer::nn::context::{ContextEncoder, PretrainedEncoder};
+use cawm_trainer::nn::efficientnet::SameConv;
 use cawm_trainer::nn::{ActionEmbedding, Agent, ConvBn, Encoder, FusedLstm, PolicyHeads, ResNet18};
 use cawm_trainer::rollout::to_vec;
 
@@ -103,6 +106,8 @@ enum Layer<'a> {
     Embed(&'a ActionEmbedding),
     Norm(&'a LayerNorm),
     Table(&'a Embedding),
+    /// A convolution whose BatchNorm was folded at load (the frozen EfficientNet's).
+    Folded(&'a SameConv),
 }
 
 /// The tensor `name` (`layer.param`) of `agent`, in the file's layout.
@@ -152,6 +157,8 @@ fn lookup(agent: &Agent, context: &InferenceContext, name: &str) -> Option<(Vec<
         (Layer::Norm(n), "w") => Some(plain(n.gamma.val())),
         (Layer::Norm(n), "b") => Some(bias(&n.beta, n.gamma.val().dims()[0])),
         (Layer::Table(t), "w") => Some(plain(t.weight.val())),
+        (Layer::Folded(c), "w") => Some(plain(c.weight.val())),
+        (Layer::Folded(c), "b") => Some(plain(c.bias.val())),
         _ => None,
     }
 }
@@ -201,11 +208,33 @@ fn context_layer<'a>(context: &'a InferenceContext, path: &str) -> Option<Layer<
                     e.conv.get(i).map(Layer::Conv)
                 }
                 ContextEncoder::ResNet18(r) => resnet_layer(r, path),
+                ContextEncoder::EfficientNet(e) => pretrained_layer(e, path),
             }
         }
         InferenceContext::Oracle(embed) => (path == "oracle").then_some(Layer::Table(&embed.table)),
         InferenceContext::None | InferenceContext::Noise(_) => None,
     }
+}
+
+/// `stem`, `blocks.{i}.{expand,depthwise,project}`, `head` of the frozen EfficientNet, and its
+/// `adapter`.
+fn pretrained_layer<'a>(e: &'a PretrainedEncoder, path: &str) -> Option<Layer<'a>> {
+    let net = &e.backbone;
+    match path {
+        "adapter" => return Some(Layer::Linear(&e.adapter)),
+        "stem" => return Some(Layer::Folded(&net.stem)),
+        "head" => return Some(Layer::Folded(&net.head)),
+        _ => {}
+    }
+    let mut parts = path.strip_prefix("blocks.")?.split('.');
+    let b = net.blocks.get(parts.next()?.parse::<usize>().ok()?)?;
+    let conv = match parts.next()? {
+        "expand" => b.expand.as_ref()?,
+        "depthwise" => &b.depthwise,
+        "project" => &b.project,
+        _ => return None,
+    };
+    parts.next().is_none().then_some(Layer::Folded(conv))
 }
 
 /// `stem`, `layer{l}.{j}.{conv1,conv2,down}` of a ResNet-18 (`l` from 1).

@@ -2,7 +2,8 @@
 
 use std::path::Path;
 
-use cawm_core::weights::{Precision, Weights, for_each_metadata};
+use cawm_core::model::{ContextArch, ContextEncoderArch};
+use cawm_core::weights::{Precision, Unsupported, Weights, for_each_metadata};
 
 use crate::file::{StoredTensor, encode as encode_file};
 use crate::tensors::agent_tensors_with_context;
@@ -45,6 +46,16 @@ pub fn encode(
         Precision::F32 => tensors.iter().map(StoredTensor::f32).collect(),
         Precision::F16 => tensors.iter().map(StoredTensor::f16).collect(),
         Precision::Q8 => {
+            if let Some(ContextArch {
+                encoder: ContextEncoderArch::EfficientNet { .. },
+                ..
+            }) = trained.arch.context()
+            {
+                return Err(ExportError::file(
+                    &trained.source,
+                    format!("q8: {}", Unsupported::Q8Depthwise),
+                ));
+            }
             let set = trained.task_set(manifest)?;
             let calibration = crate::calibration::calibration_observations(
                 trained,

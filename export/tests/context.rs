@@ -6,7 +6,7 @@ mod common;
 use cawm_core::model::Variant;
 use cawm_core::weights::{Weights, WeightsError};
 use cawm_export::file::{StoredTensor, encode};
-use common::{arg, cawm_export, text, tiny_run_of};
+use common::{arg, cawm_export, text, tiny_run_of, tiny_run_with};
 
 /// `verify --json` of `run` at `precision` (2 starts per task), as JSON.
 fn verify(run: &std::path::Path, precision: &str) -> serde_json::Value {
@@ -113,4 +113,61 @@ fn a_file_without_or_with_a_wrong_context_tensor_is_refused_naming_it() {
             "{stdout}{stderr}"
         );
     }
+}
+
+/// `cawm` with the ImageNet-pretrained context encoder end to end: trained (frozen backbone,
+/// DINO on the adapter), exported with `context_encoder` in the metadata and the folded
+/// backbone, and run by the core as burn runs it (f32 within 1e-4, f16 measured); q8 is
+/// refused with the reason.
+#[test]
+fn cawm_with_efficientnet_lite0_exports_and_meets_the_parity_bars() {
+    let Some(weights) = cawm_trainer::nn::efficientnet::pretrained_for_test(
+        "cawm_with_efficientnet_lite0_exports_and_meets_the_parity_bars",
+    ) else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run_with(dir.path(), "cawm-effnet", Variant::Cawm, |c| {
+        c.context_encoder = "efficientnet-lite0".into();
+        c.context_weights = weights.to_string_lossy().into_owned();
+    });
+    let r = verify(&run, "f32");
+    assert_eq!(r["pass"], true, "f32: {r}");
+    assert!(r["max_rel_logit_err"].as_f64().unwrap() <= 1e-4, "{r}");
+    assert_eq!(r["core_success_rate"], r["burn_success_rate"], "{r}");
+    // f16 is measured, its 99% bar not asserted: f16 storage of the 16 folded MBConv blocks
+    // moves c_task by a few percent, and this 16-episode agent's near-uniform policy turns that
+    // into about 3% disagreements (docs/efficientnet.md).
+    let r = verify(&run, "f16");
+    assert!(r["action_agreement"].as_f64().unwrap() > 0.9, "f16: {r}");
+
+    let file = dir.path().join("cawm-effnet.safetensors");
+    let out = cawm_export(&["export", "--run", arg(&run), "--out", arg(&file)]);
+    assert!(out.status.success(), "{:?}", text(&out));
+    let bytes = std::fs::read(&file).unwrap();
+    let w = Weights::from_bytes(&bytes).unwrap();
+    assert_eq!(w.arch().context_encoder.name(), "efficientnet-lite0");
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    assert_eq!(
+        st.tensor("context.encoder.adapter.w").unwrap().shape(),
+        &[32, 1280]
+    );
+    assert!(st.tensor("context.encoder.blocks.15.depthwise.w").is_ok());
+
+    let q8 = dir.path().join("cawm-effnet-q8.safetensors");
+    let out = cawm_export(&[
+        "export",
+        "--run",
+        arg(&run),
+        "--precision",
+        "q8",
+        "--out",
+        arg(&q8),
+    ]);
+    let (_, stderr) = text(&out);
+    assert!(
+        !out.status.success() && !q8.exists(),
+        "q8 refused: {stderr}"
+    );
+    assert!(stderr.contains("depthwise"), "says why: {stderr}");
 }

@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use cawm_core::model::arch::{Preset, Variant};
+use cawm_core::model::arch::{ContextEncoderKind, ModelArch, Preset, Variant};
 use serde::{Deserialize, Serialize};
 
 use crate::ppo::PpoCoefs;
@@ -151,8 +151,17 @@ pub struct TrainConfig {
     /// training scenes before RL (0: none).
     #[serde(default)]
     pub dino_pretrain_steps: usize,
+    /// The context encoder of `cawm`: empty (the preset's, random init, trained by DINO),
+    /// `efficientnet-lite0` (ImageNet-pretrained EfficientNet-Lite0, frozen, on the 84 x 84
+    /// glimpse, then a linear adapter to `context_dim` trained by DINO) or
+    /// `efficientnet-lite0@224` (the same on the glimpse upsampled to 224). The EfficientNet
+    /// encoders need `context_weights` = the converted checkpoint
+    /// (`scripts/convert-efficientnet.py`).
+    #[serde(default)]
+    pub context_encoder: String,
     /// A safetensors file of context-encoder weights to start from (burn module paths, e.g.
-    /// `conv.0.weight`; PyTorch names are adapted); empty: none.
+    /// `conv.0.weight`; PyTorch names are adapted; for an EfficientNet `context_encoder`, the
+    /// converted checkpoint); empty: none.
     #[serde(default)]
     pub context_weights: String,
     /// AdamW learning rate of the context module (DINO) and of the oracle's task embedding.
@@ -253,6 +262,7 @@ impl TrainConfig {
             dino_batch_groups: ctx::batch_groups(),
             dino_buffer_groups: ctx::buffer_groups(),
             dino_pretrain_steps: 0,
+            context_encoder: String::new(),
             context_weights: String::new(),
             context_lr: ctx::lr(),
             context_from_teacher: ctx::yes(),
@@ -273,6 +283,23 @@ impl TrainConfig {
     pub fn preset(&self) -> Result<Preset, ConfigError> {
         Preset::from_name(&self.preset)
             .ok_or_else(|| bad("preset", &self.preset, "expected tiny, small or paper"))
+    }
+
+    /// The context encoder, parsed (`""`: the preset's).
+    pub fn context_encoder(&self) -> Result<ContextEncoderKind, ConfigError> {
+        ContextEncoderKind::parse(&self.context_encoder).ok_or_else(|| {
+            bad(
+                "context_encoder",
+                &self.context_encoder,
+                "expected \"\" (the preset's), efficientnet-lite0 or efficientnet-lite0@224",
+            )
+        })
+    }
+
+    /// The architecture of this run: preset, variant and context encoder.
+    pub fn arch(&self) -> Result<ModelArch, ConfigError> {
+        Ok(ModelArch::new(self.preset()?, self.variant()?)
+            .with_context_encoder(self.context_encoder()?))
     }
 
     /// The variant, parsed.
@@ -335,6 +362,25 @@ impl TrainConfig {
                 &self.context_weights,
                 "only the cawm variant has a context encoder",
             ));
+        }
+        let kind = self.context_encoder()?;
+        if kind != ContextEncoderKind::Preset {
+            if self.variant()? != Variant::Cawm {
+                return Err(bad(
+                    "context_encoder",
+                    &self.context_encoder,
+                    "only the cawm variant has a context encoder",
+                ));
+            }
+            if self.context_weights.is_empty() {
+                return Err(bad(
+                    "context_encoder",
+                    &self.context_encoder,
+                    "needs context_weights = the converted EfficientNet-Lite0 checkpoint \
+                     (python3 scripts/convert-efficientnet.py writes \
+                     assets/pretrained/efficientnet-lite0.safetensors)",
+                ));
+            }
         }
         if !self.context_weights.is_empty()
             && !std::path::Path::new(&self.context_weights).is_file()

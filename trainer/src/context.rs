@@ -28,7 +28,7 @@
 //! - Rollouts and evaluations use `valid()` copies: BatchNorm running statistics change only in
 //!   DINO steps (student: batch statistics; teacher: its EMA and its own batch statistics).
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::path::Path;
 
 use burn::module::Module;
@@ -123,6 +123,10 @@ pub struct DinoLearner {
     /// How the context encoder started (`random`, `weights PATH`) and any pretraining, for the
     /// run's `final_eval.json`.
     pub init: String,
+    /// The frozen backbone's feature of each glimpse seen so far (EfficientNet encoders only):
+    /// a DINO step then costs the adapter and the heads, not a backbone forward per image
+    /// (student and teacher share the frozen backbone). Deterministic, so never checkpointed.
+    pub features: HashMap<Glimpse, Vec<f32>>,
 }
 
 /// A `valid()` (inference) copy of a context source, for rollouts and evaluations.
@@ -231,6 +235,7 @@ impl ContextLearner {
                     buffer: VecDeque::new(),
                     rng: Rng::stream(cfg.seed, 5),
                     init: "random".into(),
+                    features: HashMap::new(),
                 }))
             }
         }
@@ -344,7 +349,26 @@ impl ContextLearner {
         let ContextLearner::Dino(d) = self else {
             return Ok(());
         };
-        if !cfg.context_weights.is_empty() {
+        if !cfg.context_weights.is_empty() && d.student.encoder.pretrained().is_some() {
+            let path = Path::new(&cfg.context_weights);
+            d.student.encoder = d.student.encoder.clone().load_pretrained(path)?;
+            d.teacher = ema_update(d.teacher.clone(), &d.student, 0.0);
+            d.teacher.encoder = d
+                .teacher
+                .encoder
+                .clone()
+                .with_backbone_of(&d.student.encoder);
+            d.freeze();
+            d.init = format!(
+                "{} (ImageNet, frozen) {}, adapter random",
+                cfg.context_encoder, cfg.context_weights
+            );
+            let _ = writeln!(
+                log,
+                "context encoder: {} backbone loaded from {} (frozen)",
+                cfg.context_encoder, cfg.context_weights
+            );
+        } else if !cfg.context_weights.is_empty() {
             d.load_encoder(Path::new(&cfg.context_weights))?;
             d.init = format!("weights {}", cfg.context_weights);
             let _ = writeln!(log, "context encoder: loaded {}", cfg.context_weights);
@@ -509,6 +533,7 @@ impl ContextLearner {
                     .collect();
                 d.rng = Rng::from_state(s.rng);
                 d.init = s.init;
+                d.freeze();
                 ContextLearner::Dino(d)
             }
         })
@@ -551,14 +576,32 @@ impl DinoLearner {
         if glimpses.len() < 2 {
             return 0.0;
         }
-        let x = render(&glimpses, tasks, device);
-        let (loss, t_logits) = self.loss(x, &ids, cfg, device);
+        let (loss, t_logits) = if self.student.encoder.pretrained().is_some() {
+            let features = self.backbone_features(&glimpses, tasks, device);
+            let adapt = |n: &DinoNet, f: Tensor<2>| {
+                let e = n.encoder.pretrained().expect("student and teacher match");
+                n.heads(e.adapt(f)).1
+            };
+            let s_logits = adapt(&self.student, features.clone());
+            let t_logits = adapt(&self.teacher, features);
+            self.loss_of_logits(s_logits, t_logits, &ids, cfg, device)
+        } else {
+            let x = render(&glimpses, tasks, device);
+            self.loss(x, &ids, cfg, device)
+        };
         let value = loss.clone().into_scalar::<f32>() as f64;
         let grads =
             GradientsParams::from_grads(loss.mul_scalar(cfg.dino_coef).backward(), &self.student);
         self.student = self.optim.step(cfg.context_lr, self.student.clone(), grads);
         let momentum = teacher_momentum(self.steps, self.total_steps, cfg.dino_teacher_ema);
         self.teacher = ema_update(self.teacher.clone(), &self.student, momentum);
+        if self.student.encoder.pretrained().is_some() {
+            self.teacher.encoder = self
+                .teacher
+                .encoder
+                .clone()
+                .with_backbone_of(&self.student.encoder);
+        }
         self.center = update_center(&self.center, &t_logits, cfg.dino_center_momentum);
         self.steps += 1;
         value
@@ -574,6 +617,19 @@ impl DinoLearner {
     ) -> (Tensor<1>, Vec<f32>) {
         let (_, s_logits) = self.student.forward(x.clone());
         let (_, t_logits) = self.teacher.forward(x);
+        self.loss_of_logits(s_logits, t_logits, groups, cfg, device)
+    }
+
+    /// The DINO loss of student and teacher prototype logits, and the teacher's raw logits (for
+    /// the center).
+    fn loss_of_logits(
+        &self,
+        s_logits: Tensor<2>,
+        t_logits: Tensor<2>,
+        groups: &[usize],
+        cfg: &TrainConfig,
+        device: &Device,
+    ) -> (Tensor<1>, Vec<f32>) {
         let t_logits = t_logits.detach();
         let raw = to_vec(t_logits.clone());
         let loss = batch_loss(
@@ -586,6 +642,52 @@ impl DinoLearner {
             device,
         );
         (loss, raw)
+    }
+
+    /// Student and teacher backbones frozen again (after a load).
+    fn freeze(&mut self) {
+        self.student.encoder = self.student.encoder.clone().freeze_pretrained();
+        self.teacher.encoder = self.teacher.encoder.clone().freeze_pretrained();
+    }
+
+    /// The frozen backbone's features of `glimpses`, `[N, 1280]` on `device`: cached ones, the
+    /// rest rendered and run through the backbone in pieces of 64 (inference, no graph).
+    fn backbone_features(
+        &mut self,
+        glimpses: &[Glimpse],
+        tasks: &[Task<'_>],
+        device: &Device,
+    ) -> Tensor<2> {
+        let mut missing: Vec<Glimpse> = glimpses
+            .iter()
+            .filter(|g| !self.features.contains_key(g))
+            .copied()
+            .collect();
+        missing.sort_by_key(|&(t, c)| (t, c.index()));
+        missing.dedup();
+        if !missing.is_empty() {
+            let backbone = &self
+                .student
+                .encoder
+                .pretrained()
+                .expect("called for EfficientNet encoders only")
+                .backbone
+                .valid();
+            for piece in missing.chunks(64) {
+                let x = render(piece, tasks, device).inner();
+                let f = to_vec(backbone.forward(x)); // [piece, 1280]
+                let dim = f.len() / piece.len();
+                for (g, row) in piece.iter().zip(f.chunks_exact(dim)) {
+                    self.features.insert(*g, row.to_vec());
+                }
+            }
+        }
+        let rows: Vec<f32> = glimpses
+            .iter()
+            .flat_map(|g| self.features[g].iter().copied())
+            .collect();
+        let dim = rows.len() / glimpses.len();
+        Tensor::from_data(TensorData::new(rows, [glimpses.len(), dim]), device)
     }
 
     /// Load the student's context encoder from a safetensors file (burn module paths, or
@@ -818,6 +920,57 @@ mod tests {
             g(0, &[(1, 1), (20, 10), (5, 17)]),
             g(1, &[(2, 3), (30, 20), (16, 8)]),
         ]
+    }
+
+    /// `context_encoder = "efficientnet-lite0"`: the backbone is the converted checkpoint's
+    /// and stays bit for bit frozen through DINO steps (on cached features, which are the
+    /// backbone's forward of the rendered glimpse), while DINO moves the adapter.
+    #[test]
+    fn the_efficientnet_backbone_stays_frozen_and_dino_trains_its_adapter() {
+        let Some(path) = crate::nn::efficientnet::pretrained_for_test(
+            "the_efficientnet_backbone_stays_frozen_and_dino_trains_its_adapter",
+        ) else {
+            return;
+        };
+        let px = scenes();
+        let tasks = tasks(&px);
+        let mut cfg = TrainConfig::new(Preset::Tiny, Variant::Cawm);
+        cfg.dino_num_prototypes = 8;
+        cfg.context_encoder = "efficientnet-lite0".into();
+        cfg.context_weights = path.to_string_lossy().into_owned();
+        let device = Device::flex().autodiff();
+        let arch = cfg.arch().unwrap();
+        assert_eq!(arch.context_dim, 32, "the preset's context size");
+        let mut learner =
+            crate::nn::init::seeded(&device, 1, || ContextLearner::new(&arch, &cfg, 2, &device));
+        learner
+            .prepare(&tasks, &[0, 1], &cfg, &device, &mut std::io::sink())
+            .unwrap();
+        let ContextLearner::Dino(d) = &mut learner else {
+            panic!("cawm has a DINO module")
+        };
+        let backbone = |n: &DinoNet| params(&n.encoder.pretrained().unwrap().backbone);
+        let adapter = |n: &DinoNet| params(&n.encoder.pretrained().unwrap().adapter);
+        let file =
+            crate::nn::efficientnet::EfficientNet::load(&path, 84, false, &Device::flex()).unwrap();
+        assert!(
+            backbone(&d.student) == params(&file),
+            "the checkpoint's weights"
+        );
+        // The cache holds the backbone's forward of the rendered glimpse.
+        let g = groups();
+        let glimpses: Vec<Glimpse> = g.iter().flatten().copied().collect();
+        let cached = to_vec(d.backbone_features(&glimpses, &tasks, &device));
+        let direct = to_vec(file.forward(render(&glimpses, &tasks, &Device::flex())));
+        assert!(cached == direct, "the cache is the forward");
+        let (b0, a0) = (backbone(&d.student), adapter(&d.student));
+        d.total_steps = 10;
+        for _ in 0..3 {
+            d.step(&g, &tasks, &cfg, &device);
+        }
+        assert!(backbone(&d.student) == b0, "frozen");
+        assert!(backbone(&d.teacher) == b0, "frozen in the teacher too");
+        assert_ne!(adapter(&d.student), a0, "DINO trains the adapter");
     }
 
     #[test]

@@ -65,7 +65,9 @@ use crate::train::FinalEval;
 /// Arguments of `cawm-train replicate`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ReplicateArgs {
-    /// Variants to run (comma-separated).
+    /// Variants to run (comma-separated). A row label `VARIANT-NAME` (e.g. `cawm-imagenet`)
+    /// runs VARIANT as a row of its own, with the overrides scoped to the label
+    /// (`--set cawm-imagenet:context_encoder=efficientnet-lite0`).
     #[arg(long, value_delimiter = ',', default_value = "cawm,byol,oracle,noise")]
     pub variants: Vec<String>,
     /// Number of seeds per variant (seeds 0 .. N-1).
@@ -140,7 +142,24 @@ pub struct RunSpec {
     pub seed: u64,
 }
 
+/// The variant a row label runs: the label itself, or its part before the first `-`
+/// (`cawm-imagenet` runs `cawm`); `None` when that is not a variant.
+pub fn base_variant(label: &str) -> Option<Variant> {
+    Variant::from_name(label).or_else(|| {
+        let (base, name) = label.split_once('-')?;
+        (!name.is_empty()).then_some(())?;
+        Variant::from_name(base)
+    })
+}
+
 impl RunSpec {
+    /// The variant this run trains (its row label's base, [`base_variant`]).
+    pub fn base(&self) -> String {
+        base_variant(&self.variant)
+            .map(|v| v.name().to_string())
+            .unwrap_or_else(|| self.variant.clone())
+    }
+
     /// The run folder under `out`.
     pub fn dir(&self, out: &Path) -> PathBuf {
         out.join("runs")
@@ -254,7 +273,7 @@ pub fn expected_config(
     let train_args = crate::train::TrainArgs {
         config: crate::train::ConfigFlags {
             preset: Some(args.preset.clone()),
-            variant: Some(spec.variant.clone()),
+            variant: Some(spec.base()),
             seed: Some(spec.seed),
             tasks: args.tasks.clone(),
             episodes: Some(args.episodes),
@@ -489,7 +508,7 @@ pub fn train_command(spec: &RunSpec, args: &ReplicateArgs, resume: bool) -> Vec<
         return a;
     }
     push("--preset", args.preset.clone());
-    push("--variant", spec.variant.clone());
+    push("--variant", spec.base());
     push("--seed", spec.seed.to_string());
     push("--episodes", args.episodes.to_string());
     if !args.tasks.is_empty() {
@@ -562,18 +581,19 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
         ))
     })?;
     for v in &args.variants {
-        if Variant::from_name(v).is_none() {
+        if base_variant(v).is_none() {
             return Err(ReplicateError::Usage(format!(
-                "--variants: {}: expected cawm, byol, oracle or noise",
+                "--variants: {}: expected cawm, byol, oracle or noise, or a row label \
+                 VARIANT-NAME (e.g. cawm-imagenet)",
                 excerpt(v)
             )));
         }
     }
     for (v, _) in args.set.iter().filter_map(|kv| scoped(kv)) {
-        if Variant::from_name(v).is_none() {
+        if !args.variants.iter().any(|r| r == v) && Variant::from_name(v).is_none() {
             let v = excerpt(v);
             return Err(ReplicateError::Usage(format!(
-                "--set {v}:...: {v} is not a variant (expected cawm, byol, oracle or noise)"
+                "--set {v}:...: {v} is neither a variant nor a row of --variants"
             )));
         }
     }
@@ -1319,6 +1339,37 @@ mod tests {
     }
 
     #[test]
+    fn a_row_label_runs_its_base_variant_with_its_own_overrides_and_folder() {
+        assert_eq!(base_variant("cawm-imagenet"), Some(Variant::Cawm));
+        assert_eq!(base_variant("byol"), Some(Variant::Byol));
+        for bad in ["cawm-", "imagenet-cawm", "foo", ""] {
+            assert_eq!(base_variant(bad), None, "{bad}");
+        }
+        let mut a = args(Path::new("out"));
+        a.variants = vec!["cawm".into(), "cawm-imagenet".into()];
+        a.set = vec![
+            "cawm:dino_pretrain_steps=30".into(),
+            "cawm-imagenet:context_encoder=efficientnet-lite0".into(),
+        ];
+        let spec = RunSpec {
+            variant: "cawm-imagenet".into(),
+            seed: 1,
+        };
+        assert_eq!(
+            spec.dir(Path::new("out")),
+            Path::new("out/runs/cawm-imagenet-s1")
+        );
+        let cmd: Vec<String> = train_command(&spec, &a, false)
+            .into_iter()
+            .map(|s| s.into_string().unwrap())
+            .collect();
+        let at = cmd.iter().position(|s| s == "--variant").unwrap();
+        assert_eq!(cmd[at + 1], "cawm");
+        assert!(cmd.contains(&"context_encoder=efficientnet-lite0".to_string()));
+        assert!(!cmd.contains(&"dino_pretrain_steps=30".to_string()));
+    }
+
+    #[test]
     fn scoped_overrides_reach_their_variant_only() {
         let set: Vec<String> = [
             "eval_every_episodes=200",
@@ -1363,7 +1414,7 @@ mod tests {
         );
         a.set = vec!["bayol:dino_pretrain_steps=7".into()];
         let err = run(&a, &mut std::io::sink()).unwrap_err().to_string();
-        assert!(err.contains("bayol is not a variant"), "{err}");
+        assert!(err.contains("bayol is neither a variant"), "{err}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -321,7 +321,7 @@ pub fn train(opts: &TrainOptions, log: &mut dyn Write) -> Result<Option<FinalEva
             task_set.len()
         )));
     }
-    let arch = ModelArch::new(cfg.preset()?, variant);
+    let arch = cfg.arch()?;
     let existed = opts.out.exists();
     let run = RunDir::open(&opts.out, opts.resume)?;
     if opts.resume {
@@ -1308,7 +1308,7 @@ pub fn load_agent(
     })?;
     let cfg = TrainConfig::from_toml(&text)
         .map_err(|e| TrainError::Usage(format!("{}: {e}", config_path.display())))?;
-    let arch = ModelArch::new(cfg.preset()?, cfg.variant()?);
+    let arch = cfg.arch()?;
     let (path, payload) = match ckpt {
         Some(path) => {
             let bytes = std::fs::read(&path)

@@ -280,6 +280,18 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         };
         let at = self.context_at() - self.layout.x;
         let l = self.layout;
+        if let ContextEncoderArch::EfficientNet { net, side, dim } = ctx.encoder {
+            // Backbone workspace and pooled feature in the scratch before the LSTM input
+            // (`Layout::new` sized it), the adapter into `c_task`.
+            let (scratch, rest) = self.ws.split_at_mut(l.x);
+            let (feature, ws) = scratch.split_at_mut(net.feature_dim());
+            let w = &self.weights;
+            crate::nn::efficientnet::features(&net, &w.ctx_efficientnet, input, side, ws, feature);
+            let c = &mut rest[at..at + dim];
+            linear(w.ctx_adapter_w, w.ctx_adapter_b, feature, c, false);
+            normalize(c);
+            return;
+        }
         let (even, rest) = self.ws.split_at_mut(l.odd);
         let (odd, rest) = rest.split_at_mut(l.patches - l.odd);
         let (patches, rest) = rest.split_at_mut(l.x - l.patches);
@@ -308,6 +320,8 @@ impl<'w, 'ws> Agent<'w, 'ws> {
                 patches,
                 c,
             ),
+            // Run above, before the regions are split.
+            ContextEncoderArch::EfficientNet { .. } => {}
         }
         normalize(c);
     }

@@ -209,6 +209,8 @@ pub(crate) fn infer_context(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, input
                 sums,
             );
         }
+        // A q8 file never has it (`Unsupported::Q8Depthwise` at load).
+        ContextEncoderArch::EfficientNet { .. } => sums.fill(0),
     }
     let at = arch.feature_dim() + arch.action_embed_dim;
     layer_norm_q8(

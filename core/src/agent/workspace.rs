@@ -58,6 +58,19 @@ impl Layout {
         {
             r = resnet_regions(&resnet, arch.obs_size, r);
         }
+        if let Some(ContextArch {
+            encoder: ContextEncoderArch::EfficientNet { net, side, .. },
+            ..
+        }) = arch.context()
+        {
+            // The whole scratch before the LSTM input: the backbone's workspace, then its
+            // pooled feature (the episode start has no other activation alive).
+            let need = crate::nn::efficientnet::workspace_len(&net, side) + net.feature_dim();
+            let have = r[0] + r[1] + r[2];
+            if need > have {
+                r[0] += need - have;
+            }
+        }
         let [even, odd, patches, _] = r;
         let hidden = arch.lstm.hidden;
         let odd_at = even;

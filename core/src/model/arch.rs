@@ -117,6 +117,8 @@
 use crate::env::{NUM_ACTIONS, OBS_CHANNELS, OBS_SIZE};
 use core::fmt;
 
+use super::efficientnet::EfficientNetArch;
+
 /// Index of the start token in the action-embedding table: `e(a_{-1})` at an episode start.
 pub const START_TOKEN: usize = NUM_ACTIONS;
 
@@ -466,6 +468,19 @@ pub enum ContextEncoderArch {
     },
     /// ResNet-18 with global average pooling (512).
     ResNet18(ResNetArch),
+    /// EfficientNet-Lite0, ImageNet-pretrained and frozen (`context.encoder.{stem, blocks,
+    /// head}`), pooled to its 1280 head channels, then a trainable linear adapter
+    /// (`context.encoder.adapter`, `[dim, 1280]`) to the preset's `context_dim`: DINO trains the
+    /// adapter, and the policy's input keeps the size every other variant's context has.
+    EfficientNet {
+        /// The backbone.
+        net: EfficientNetArch,
+        /// The side the 84 x 84 glimpse is bilinearly resized to before the backbone (84: as
+        /// is; 224: ImageNet's).
+        side: usize,
+        /// Adapter output: the pooled size.
+        dim: usize,
+    },
 }
 
 impl ContextEncoderArch {
@@ -474,7 +489,66 @@ impl ContextEncoderArch {
         match self {
             ContextEncoderArch::PooledConv { convs } => convs.out_channels(),
             ContextEncoderArch::ResNet18(resnet) => resnet.feature_dim(),
+            ContextEncoderArch::EfficientNet { dim, .. } => *dim,
         }
+    }
+}
+
+/// Which context encoder a `cawm` agent has: its preset's own (random init, trained by DINO),
+/// or the ImageNet-pretrained EfficientNet-Lite0 with a DINO-trained adapter. A weight file names
+/// the second in its metadata (`context_encoder`, [`ContextEncoderKind::name`]); files without
+/// the key have the preset's.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum ContextEncoderKind {
+    /// The preset's context encoder (the table of [`ContextArch::new`]).
+    #[default]
+    Preset,
+    /// EfficientNet-Lite0 at input side `side` (84 or 224).
+    EfficientNetLite0 {
+        /// The side the glimpse is resized to.
+        side: usize,
+    },
+}
+
+impl ContextEncoderKind {
+    /// The metadata key of a weight file that names a non-default context encoder.
+    pub const METADATA_KEY: &'static str = "context_encoder";
+
+    /// Every kind a file or a config can name, with its name.
+    pub const NAMED: [(&'static str, ContextEncoderKind); 3] = [
+        ("preset", ContextEncoderKind::Preset),
+        (
+            "efficientnet-lite0",
+            ContextEncoderKind::EfficientNetLite0 { side: 84 },
+        ),
+        (
+            "efficientnet-lite0@224",
+            ContextEncoderKind::EfficientNetLite0 { side: 224 },
+        ),
+    ];
+
+    /// The name of a config value or metadata entry (`preset`, `efficientnet-lite0`,
+    /// `efficientnet-lite0@224`).
+    pub fn name(&self) -> &'static str {
+        let mut i = 0;
+        while i < Self::NAMED.len() {
+            if Self::NAMED[i].1 == *self {
+                return Self::NAMED[i].0;
+            }
+            i += 1;
+        }
+        "preset"
+    }
+
+    /// The kind a name gives (`""` is the preset's); `None` for an unknown name.
+    pub fn parse(name: &str) -> Option<ContextEncoderKind> {
+        if name.is_empty() {
+            return Some(ContextEncoderKind::Preset);
+        }
+        Self::NAMED
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, k)| *k)
     }
 }
 
@@ -542,6 +616,23 @@ impl ContextArch {
         }
     }
 
+    /// The context module of a preset with the context encoder `kind`: the preset's projector
+    /// sizes and `context_dim` whatever the encoder.
+    pub const fn with_encoder(preset: Preset, kind: ContextEncoderKind) -> ContextArch {
+        let base = ContextArch::new(preset);
+        match kind {
+            ContextEncoderKind::Preset => base,
+            ContextEncoderKind::EfficientNetLite0 { side } => ContextArch {
+                encoder: ContextEncoderArch::EfficientNet {
+                    net: EfficientNetArch::LITE0,
+                    side,
+                    dim: base.context_dim(),
+                },
+                ..base
+            },
+        }
+    }
+
     /// Size of `c_task`.
     pub const fn context_dim(&self) -> usize {
         self.encoder.pooled_dim()
@@ -576,6 +667,12 @@ impl ContextArch {
             }
             ContextEncoderArch::ResNet18(resnet) => {
                 resnet_convs(TensorName::new("context.encoder"), resnet, &mut conv)
+            }
+            ContextEncoderArch::EfficientNet { net, dim, .. } => {
+                let prefix = TensorName::new("context.encoder");
+                net.for_each_tensor(prefix, false, |s| emit(s.name, &s.dims[..s.rank]));
+                emit(prefix.join("adapter").join("w"), &[dim, net.feature_dim()]);
+                emit(prefix.join("adapter").join("b"), &[dim]);
             }
         }
     }
@@ -651,6 +748,8 @@ pub struct ModelArch {
     pub predictor_hidden: usize,
     /// Open-loop horizon K of the BYOL-Explore loss.
     pub horizon: usize,
+    /// The context encoder of a `cawm` agent (ignored by the other variants).
+    pub context_encoder: ContextEncoderKind,
 }
 
 const TINY_CONVS: ConvStack = ConvStack::new(
@@ -739,6 +838,16 @@ impl ModelArch {
             },
             predictor_hidden,
             horizon,
+            context_encoder: ContextEncoderKind::Preset,
+        }
+    }
+
+    /// The same agent with the context encoder `kind` (a `cawm` agent's; the other variants
+    /// keep it only as a label, and their tensors do not change).
+    pub const fn with_context_encoder(self, kind: ContextEncoderKind) -> ModelArch {
+        ModelArch {
+            context_encoder: kind,
+            ..self
         }
     }
 
@@ -751,7 +860,7 @@ impl ModelArch {
     /// `noise` have a context of the same size (`context_dim`) from elsewhere.
     pub const fn context(&self) -> Option<ContextArch> {
         match self.variant {
-            Variant::Cawm => Some(ContextArch::new(self.preset)),
+            Variant::Cawm => Some(ContextArch::with_encoder(self.preset, self.context_encoder)),
             _ => None,
         }
     }
@@ -826,7 +935,7 @@ impl ModelArch {
         }
         // The context source's tensors (decision: they give `c_task` at each episode start).
         match self.variant {
-            Variant::Cawm => ContextArch::new(self.preset)
+            Variant::Cawm => ContextArch::with_encoder(self.preset, self.context_encoder)
                 .for_each_tensor(|t| emit(t.name, t.shape(), t.decision)),
             Variant::Oracle => emit(
                 TensorName::new("context.oracle.w"),

@@ -9,9 +9,9 @@ pub mod arch;
 pub mod efficientnet;
 
 pub use arch::{
-    BasicBlockArch, ContextArch, ContextEncoderArch, ConvLayer, ConvStack, EncoderArch,
-    LAYER_NORM_EPS, LstmArch, MAX_CONV_LAYERS, MAX_RESNET_BLOCKS, ModelArch, ORACLE_TABLE_ROWS,
-    Preset, ResNetArch, ResNetConv, START_TOKEN, TensorName, TensorSpec, Variant,
-    for_each_resnet_conv,
+    BasicBlockArch, ContextArch, ContextEncoderArch, ContextEncoderKind, ConvLayer, ConvStack,
+    EncoderArch, LAYER_NORM_EPS, LstmArch, MAX_CONV_LAYERS, MAX_RESNET_BLOCKS, ModelArch,
+    ORACLE_TABLE_ROWS, Preset, ResNetArch, ResNetConv, START_TOKEN, TensorName, TensorSpec,
+    Variant, for_each_resnet_conv,
 };
 pub use efficientnet::{EfficientNetArch, MbConvArch};

@@ -12,6 +12,9 @@ pub enum Unsupported {
     /// A `q8` file for an architecture whose integer accumulators could overflow `i32` (no
     /// shipped preset; see `weights::q8`).
     Q8Precision,
+    /// A `q8` file of a `cawm` agent with the EfficientNet context encoder: q8 of depthwise
+    /// convolutions is not implemented (f32 and f16 run it).
+    Q8Depthwise,
 }
 
 impl fmt::Display for Unsupported {
@@ -19,6 +22,9 @@ impl fmt::Display for Unsupported {
         f.write_str(match self {
             Unsupported::Q8Precision => {
                 "q8 precision is not supported for this architecture (i32 accumulators could overflow)"
+            }
+            Unsupported::Q8Depthwise => {
+                "q8 of the EfficientNet context encoder is not implemented (its depthwise convolutions); export it as f32 or f16"
             }
         })
     }

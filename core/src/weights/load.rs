@@ -1,5 +1,6 @@
 //! [`Weights`]: a weight file checked once against its architecture, tensors borrowed zero-copy.
 
+use super::efficientnet::EfficientNetTensors;
 use super::header::{DType, Header, Shape, TensorInfo};
 use super::metadata::{self, Precision};
 use super::q8::{FC_OUT_MAX, Q8Kind, SHIFT_RANGE, for_each_q8_tensor};
@@ -183,6 +184,11 @@ pub struct Weights<'a> {
     pub(crate) resnet: ResNetTensors<'a>,
     /// `context.encoder.stem`, `context.encoder.layer{l}.{j}.*` (`cawm` with ResNet-18).
     pub(crate) ctx_resnet: ResNetTensors<'a>,
+    /// `context.encoder.{stem, blocks, head}` (`cawm` with EfficientNet-Lite0).
+    pub(crate) ctx_efficientnet: EfficientNetTensors<'a>,
+    /// `context.encoder.adapter.{w,b}` (`cawm` with EfficientNet-Lite0).
+    pub(crate) ctx_adapter_w: Tensor<'a>,
+    pub(crate) ctx_adapter_b: Tensor<'a>,
     pub(crate) q8: Q8Tensors<'a>,
 }
 
@@ -218,6 +224,15 @@ impl<'a> Weights<'a> {
                 })
             })?,
             None => {
+                if matches!(
+                    arch.context(),
+                    Some(ContextArch {
+                        encoder: ContextEncoderArch::EfficientNet { .. },
+                        ..
+                    })
+                ) {
+                    return Err(WeightsError::Unsupported(Unsupported::Q8Depthwise));
+                }
                 if !q8_fits(&arch) {
                     return Err(WeightsError::Unsupported(Unsupported::Q8Precision));
                 }
@@ -341,6 +356,19 @@ impl<'a> Weights<'a> {
             ctx_oracle: named("context.oracle.w"),
             resnet,
             ctx_resnet,
+            ctx_efficientnet: match arch.context() {
+                Some(ContextArch {
+                    encoder: ContextEncoderArch::EfficientNet { net, .. },
+                    ..
+                }) => EfficientNetTensors::from_header(
+                    &header,
+                    &net,
+                    TensorName::new("context.encoder"),
+                ),
+                _ => EfficientNetTensors::EMPTY,
+            },
+            ctx_adapter_w: named("context.encoder.adapter.w"),
+            ctx_adapter_b: named("context.encoder.adapter.b"),
             q8,
         })
     }

@@ -7,7 +7,7 @@
 use super::WeightsError;
 use super::header::{DType, Header};
 use super::text::Text;
-use crate::model::{EncoderArch, ModelArch, Preset, Variant};
+use crate::model::{ContextEncoderKind, EncoderArch, ModelArch, Preset, Variant};
 use core::fmt::{self, Write};
 
 /// Version of the weight-file format this core reads (metadata key `format_version`).
@@ -97,7 +97,8 @@ pub fn encoder_description(arch: &ModelArch) -> Text {
 }
 
 /// Every required metadata key with its value for `arch` at `precision`, in a fixed order:
-/// `format_version`, `precision`, `preset`, `variant`, `encoder`, then the dimensions
+/// `format_version`, `precision`, `preset`, `variant`, `encoder`, `context_encoder` (only for a
+/// `cawm` agent whose context encoder is not its preset's), then the dimensions
 /// (`obs_channels`, `obs_size`, `feature_dim`, `action_embed_dim`, `context_dim`,
 /// `num_actions`, `hidden`, `predictor_hidden`, `horizon`), all as decimal strings.
 pub fn for_each_metadata(
@@ -110,6 +111,12 @@ pub fn for_each_metadata(
     f(KEY_PRESET, arch.preset.name());
     f(KEY_VARIANT, arch.variant.name());
     f("encoder", encoder_description(arch).as_str());
+    if arch.variant == Variant::Cawm && arch.context_encoder != ContextEncoderKind::Preset {
+        f(
+            ContextEncoderKind::METADATA_KEY,
+            arch.context_encoder.name(),
+        );
+    }
     for (key, value) in [
         ("obs_channels", arch.obs_channels),
         ("obs_size", arch.obs_size),
@@ -172,9 +179,28 @@ pub(crate) fn check(
                 v,
                 "cawm | byol | oracle | noise",
             ))?;
-            ModelArch::new(preset, variant)
+            let kind = match header.metadata(ContextEncoderKind::METADATA_KEY) {
+                None => ContextEncoderKind::Preset,
+                Some(name) => ContextEncoderKind::parse(name).ok_or(mismatch(
+                    ContextEncoderKind::METADATA_KEY,
+                    name,
+                    "preset | efficientnet-lite0 | efficientnet-lite0@224",
+                ))?,
+            };
+            ModelArch::new(preset, variant).with_context_encoder(kind)
         }
     };
+    // Absent means the preset's; a variant without a context encoder names none.
+    let found = header
+        .metadata(ContextEncoderKind::METADATA_KEY)
+        .unwrap_or(ContextEncoderKind::Preset.name());
+    let want = match arch.variant {
+        Variant::Cawm => arch.context_encoder.name(),
+        _ => ContextEncoderKind::Preset.name(),
+    };
+    if found != want {
+        return Err(mismatch(ContextEncoderKind::METADATA_KEY, found, want));
+    }
     let mut result = Ok(());
     for_each_metadata(&arch, precision, |key, want| {
         if result.is_err() {

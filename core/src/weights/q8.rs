@@ -270,6 +270,8 @@ pub fn for_each_q8_tensor(arch: &ModelArch, mut f: impl FnMut(&Q8TensorSpec)) {
                     }
                 }
                 ContextEncoderArch::ResNet18(r) => resnet(&mut emit, "context.encoder", r),
+                // Refused before any listing (`Unsupported::Q8Depthwise`).
+                ContextEncoderArch::EfficientNet { .. } => {}
             }
             let d = arch.context_dim;
             emit(n("context.norm.w"), DType::I32, Q8Kind::Bias, &[d]);

@@ -302,6 +302,11 @@ impl<'a> Reference<'a> {
                 .into_iter()
                 .map(f64::from)
                 .collect(),
+            ContextEncoderArch::EfficientNet { .. } => {
+                panic!(
+                    "no textbook EfficientNet here: tests/context.rs checks it against the classifier path"
+                )
+            }
         };
         let d = p.len() as f64;
         let mean = p.iter().sum::<f64>() / d;

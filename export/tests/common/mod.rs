@@ -22,6 +22,16 @@ pub fn tiny_run(dir: &Path, name: &str) -> PathBuf {
 
 /// [`tiny_run`] of another variant.
 pub fn tiny_run_of(dir: &Path, name: &str, variant: Variant) -> PathBuf {
+    tiny_run_with(dir, name, variant, |_| {})
+}
+
+/// [`tiny_run_of`] with the config changed by `edit` first.
+pub fn tiny_run_with(
+    dir: &Path,
+    name: &str,
+    variant: Variant,
+    edit: impl FnOnce(&mut TrainConfig),
+) -> PathBuf {
     let mut c = TrainConfig::new(Preset::Tiny, variant);
     c.manifest = manifest();
     c.tasks = vec![3, 11];
@@ -37,6 +47,7 @@ pub fn tiny_run_of(dir: &Path, name: &str, variant: Variant) -> PathBuf {
     c.final_eval_starts_per_task = 50;
     c.checkpoint_every_episodes = 8;
     c.reference_episodes = 10;
+    edit(&mut c);
     let out = dir.join(name);
     let opts = TrainOptions {
         config: c,

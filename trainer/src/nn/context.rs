@@ -20,6 +20,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Int, Tensor};
 use cawm_core::model::{ContextArch, ContextEncoderArch, LAYER_NORM_EPS};
 
+use super::efficientnet::EfficientNet;
 use super::resnet::{ResNet18, ResNet18Config};
 
 fn relu_init() -> Initializer {
@@ -86,6 +87,33 @@ pub enum ContextEncoder {
     PooledConv(PooledConvEncoder),
     /// ResNet-18 (`paper`).
     ResNet18(ResNet18),
+    /// Frozen ImageNet-pretrained EfficientNet-Lite0 and a trainable adapter
+    /// (`context_encoder = "efficientnet-lite0"`).
+    EfficientNet(PretrainedEncoder),
+}
+
+/// The frozen EfficientNet-Lite0 backbone (no gradient: BatchNorm folded, `.no_grad()`) and the
+/// linear adapter `1280 -> context_dim` that DINO trains (`context.encoder.adapter`). The
+/// backbone starts as zeros and takes the converted checkpoint's weights in
+/// [`ContextEncoder::load_pretrained`] (the run's `context_weights`), or a checkpoint's record.
+#[derive(Module, Debug)]
+pub struct PretrainedEncoder {
+    /// The backbone (`context.encoder.{stem, blocks, head}`).
+    pub backbone: EfficientNet,
+    /// The adapter (`context.encoder.adapter`).
+    pub adapter: Linear,
+}
+
+impl PretrainedEncoder {
+    /// The adapter on backbone features (a DINO step's cached ones).
+    ///
+    /// # Shapes
+    ///
+    /// - `features`: `[batch, 1280]`
+    /// - output: `[batch, context_dim]`
+    pub fn adapt(&self, features: Tensor<2>) -> Tensor<2> {
+        self.adapter.forward(features)
+    }
 }
 
 impl ContextEncoder {
@@ -103,6 +131,73 @@ impl ContextEncoder {
             ContextEncoderArch::ResNet18(r) => {
                 ContextEncoder::ResNet18(ResNet18Config::from_arch(r).init(device))
             }
+            ContextEncoderArch::EfficientNet { net, side, dim } => {
+                let mut zeros = |_: &str, dims: &[usize]| -> Result<Vec<f32>, String> {
+                    // All zero: the fold gives zero weights (gamma 0), finite.
+                    Ok(vec![0.0; dims.iter().product()])
+                };
+                let backbone = EfficientNet::from_source(net, *side, false, &mut zeros, device)
+                    .expect("a zero source fits its own description");
+                ContextEncoder::EfficientNet(PretrainedEncoder {
+                    backbone,
+                    adapter: LinearConfig::new(net.feature_dim(), *dim).init(device),
+                })
+            }
+        }
+    }
+
+    /// Load the ImageNet-pretrained backbone of an EfficientNet encoder from the converted
+    /// checkpoint at `path` (the adapter keeps its values); an error for the other encoders.
+    pub fn load_pretrained(self, path: &std::path::Path) -> Result<ContextEncoder, String> {
+        match self {
+            ContextEncoder::EfficientNet(e) => {
+                let device = e.adapter.weight.val().device();
+                let side = e.backbone.side;
+                let backbone = EfficientNet::load(path, side, false, &device)?;
+                Ok(ContextEncoder::EfficientNet(PretrainedEncoder {
+                    backbone,
+                    adapter: e.adapter,
+                }))
+            }
+            _ => Err(format!(
+                "{}: only an EfficientNet context_encoder loads a pretrained backbone",
+                path.display()
+            )),
+        }
+    }
+
+    /// The frozen part again frozen (a record loaded into a module keeps its values, and this
+    /// makes sure no gradient reaches them whatever the record said).
+    pub fn freeze_pretrained(self) -> ContextEncoder {
+        match self {
+            ContextEncoder::EfficientNet(e) => ContextEncoder::EfficientNet(PretrainedEncoder {
+                backbone: e.backbone.no_grad(),
+                adapter: e.adapter,
+            }),
+            other => other,
+        }
+    }
+
+    /// The same encoder with the frozen backbone of `from` (the teacher's after an EMA step:
+    /// `m x + (1 - m) x` is not `x` in floating point, and a frozen backbone must stay bit for
+    /// bit the checkpoint's). The others as they are.
+    pub fn with_backbone_of(self, from: &ContextEncoder) -> ContextEncoder {
+        match (self, from) {
+            (ContextEncoder::EfficientNet(e), ContextEncoder::EfficientNet(f)) => {
+                ContextEncoder::EfficientNet(PretrainedEncoder {
+                    backbone: f.backbone.clone().no_grad(),
+                    adapter: e.adapter,
+                })
+            }
+            (other, _) => other,
+        }
+    }
+
+    /// The frozen backbone of an EfficientNet encoder (`None` for the others).
+    pub fn pretrained(&self) -> Option<&PretrainedEncoder> {
+        match self {
+            ContextEncoder::EfficientNet(e) => Some(e),
+            _ => None,
         }
     }
 
@@ -116,6 +211,7 @@ impl ContextEncoder {
         match self {
             ContextEncoder::PooledConv(e) => e.forward(obs),
             ContextEncoder::ResNet18(e) => e.forward(obs),
+            ContextEncoder::EfficientNet(e) => e.adapt(e.backbone.forward(obs)),
         }
     }
 }
@@ -226,7 +322,17 @@ impl DinoNet {
     /// - `obs`: `[batch, 3, 84, 84]`
     /// - output: pooled `[batch, context_dim]`, logits `[batch, K]`
     pub fn forward(&self, obs: Tensor<4>) -> (Tensor<2>, Tensor<2>) {
-        let pooled = self.encoder.forward(obs);
+        self.heads(self.encoder.forward(obs))
+    }
+
+    /// The pooled feature with its prototype logits (from a pooled feature computed elsewhere,
+    /// e.g. the adapter on cached backbone features).
+    ///
+    /// # Shapes
+    ///
+    /// - `pooled`: `[batch, context_dim]`
+    /// - output: pooled `[batch, context_dim]`, logits `[batch, K]`
+    pub fn heads(&self, pooled: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let logits = self
             .prototypes
             .forward(self.projector.forward(pooled.clone()));

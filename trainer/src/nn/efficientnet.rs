@@ -409,6 +409,26 @@ pub fn pretrained_path() -> Option<std::path::PathBuf> {
     path.is_file().then_some(path)
 }
 
+/// For tests: the converted checkpoint ([`pretrained_path`]), or `None` with a loud SKIP on
+/// stderr; under CI (`CI` or `CAWM_EFFICIENTNET` set) its absence panics, naming the converter.
+pub fn pretrained_for_test(test: &str) -> Option<std::path::PathBuf> {
+    let found = pretrained_path();
+    if found.is_none() {
+        let ci =
+            std::env::var_os("CI").is_some() || std::env::var_os("CAWM_EFFICIENTNET").is_some();
+        assert!(
+            !ci,
+            "{test}: the EfficientNet-Lite0 checkpoint is missing (run python3 \
+             scripts/convert-efficientnet.py)"
+        );
+        eprintln!(
+            "SKIPPED {test}: no assets/pretrained/efficientnet-lite0.safetensors (write it with \
+             python3 scripts/convert-efficientnet.py, or set CAWM_EFFICIENTNET)"
+        );
+    }
+    found
+}
+
 /// A scene's centre square resized to 224 with a triangle (bilinear, antialiased) filter, as
 /// `[1, 3, 224, 224]` in `[0, 1]` (the port's classification check; PIL's `BILINEAR` resize in
 /// `scripts/convert-efficientnet.py`).
@@ -436,24 +456,8 @@ mod tests {
     use super::*;
     use crate::rollout::to_vec;
 
-    /// The converted checkpoint, or `None` with a loud SKIP; under CI (`CI` or
-    /// `CAWM_EFFICIENTNET` set) its absence fails the test.
     fn weights(test: &str) -> Option<std::path::PathBuf> {
-        let found = pretrained_path();
-        if found.is_none() {
-            let ci =
-                std::env::var_os("CI").is_some() || std::env::var_os("CAWM_EFFICIENTNET").is_some();
-            assert!(
-                !ci,
-                "{test}: the EfficientNet-Lite0 checkpoint is missing (run python3 \
-                 scripts/convert-efficientnet.py)"
-            );
-            eprintln!(
-                "SKIPPED {test}: no assets/pretrained/efficientnet-lite0.safetensors (write it with \
-                 python3 scripts/convert-efficientnet.py, or set CAWM_EFFICIENTNET)"
-            );
-        }
-        found
+        pretrained_for_test(test)
     }
 
     /// The port classifies like the original: scene_09 is a bee (ImageNet 309), scene_15 a
