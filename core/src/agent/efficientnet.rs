@@ -14,6 +14,7 @@ use super::AgentError;
 use crate::model::EfficientNetArch;
 use crate::nn::conv::Input;
 use crate::nn::efficientnet::{classify, features, workspace_len};
+use crate::nn::input::Window;
 use crate::weights::EfficientNetWeights;
 
 /// The largest network input side accepted (4 x ImageNet's; keeps every size far from overflow).
@@ -71,14 +72,14 @@ pub fn efficientnet_features(
             got: workspace.len(),
         });
     }
-    let input = Input::Hwc {
+    let input = Input::Hwc(Window {
         pixels: image,
         width: image_side,
         height: image_side,
         x0: 0,
         y0: 0,
         side: image_side,
-    };
+    });
     features(arch, &weights.tensors, &input, side, workspace, out);
     Ok(())
 }

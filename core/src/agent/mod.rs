@@ -64,11 +64,12 @@ use crate::model::{
     ContextEncoderArch, ConvStack, EncoderArch, ModelArch, ORACLE_TABLE_ROWS, START_TOKEN, Variant,
 };
 use crate::nn::conv::{Input, conv2d_relu};
+use crate::nn::input::Window;
 use crate::nn::linear::{linear, row};
 use crate::nn::lstm::lstm_cell;
 use crate::nn::norm::{layer_norm, normalize};
 use crate::nn::pool::global_avg_pool;
-use crate::nn::resnet::resnet18;
+use crate::nn::resnet::{Float, resnet18};
 use crate::rng::Rng;
 use crate::weights::q8::LOGIT_FRAC_BITS;
 use crate::weights::{ConvTensors, Precision, Weights};
@@ -298,7 +299,7 @@ impl<'w, 'ws> Agent<'w, 'ws> {
                 let out: &[f32] = if out_even { even } else { odd };
                 global_avg_pool(&out[..convs.flat_dim(arch.obs_size)], c);
             }
-            ContextEncoderArch::ResNet18(resnet) => resnet18(
+            ContextEncoderArch::ResNet18(resnet) => resnet18::<Float>(
                 &resnet,
                 &self.weights.ctx_resnet,
                 input,
@@ -468,7 +469,7 @@ impl<'w, 'ws> Agent<'w, 'ws> {
                 linear(w.fc_w, w.fc_b, flat, z, true);
                 layer_norm(w.norm_w, w.norm_b, z);
             }
-            EncoderArch::ResNet18(resnet) => resnet18(
+            EncoderArch::ResNet18(resnet) => resnet18::<Float>(
                 &resnet,
                 &w.resnet,
                 input,
@@ -519,25 +520,25 @@ fn conv_stack(
 }
 
 fn obs_input(obs: &Observation) -> Input<'_> {
-    Input::Hwc {
+    Input::Hwc(Window {
         pixels: obs,
         width: OBS_SIZE,
         height: OBS_SIZE,
         x0: 0,
         y0: 0,
         side: OBS_SIZE,
-    }
+    })
 }
 
 fn scene_input<'a>(scene: &Scene<'a>, cell: Cell) -> Input<'a> {
     let (x0, y0) = cell.crop_origin();
     debug_assert_eq!(OBS_CHANNELS, 3);
-    Input::Hwc {
+    Input::Hwc(Window {
         pixels: scene.rgb(),
         width: SCENE_WIDTH,
         height: SCENE_HEIGHT,
         x0,
         y0,
         side: OBS_SIZE,
-    }
+    })
 }

@@ -7,16 +7,17 @@
 //! (`i32`), the LSTM input `x = [z, e(a), c_task]` (`i8`), `h` (`i16`, Q15), `c` (`i32`, Q15), the
 //! gates (`i32`, Q12) and the 81 logits (`i32`, Q16). Every region starts on a word.
 
-use super::regions::{conv_regions, max};
-use crate::model::{ContextEncoderArch, ConvStack, EncoderArch, ModelArch, ResNetArch};
+use super::regions::{conv_regions, max, resnet_regions};
+use crate::model::{ContextEncoderArch, ConvStack, EncoderArch, ModelArch};
 use crate::nn::conv::Input;
 use crate::nn::q8::as_i8;
 use crate::nn::q8::conv::{Input as Q8Input, MR, conv2d_relu_q8, window_to_chw};
 use crate::nn::q8::linear::linear_q8;
 use crate::nn::q8::lstm::lstm_cell_q8;
 use crate::nn::q8::norm::layer_norm_q8;
-use crate::nn::q8::resnet::resnet18_q8;
+use crate::nn::q8::resnet::Q8;
 use crate::nn::q8::{plane_sums, requant, requant_row};
+use crate::nn::resnet::resnet18;
 use crate::rng::Rng;
 use crate::weights::ConvTensors;
 use crate::weights::q8::FC_OUT_MAX;
@@ -37,16 +38,6 @@ pub(crate) struct Q8Layout {
     pub(crate) total: usize,
 }
 
-/// A ResNet-18's regions (`nn::resnet::regions`, as `u8` maps): its scratch in the even region,
-/// its block-input map in the odd one, its patches (bytes) in the `i16` patch scratch.
-const fn resnet_regions(resnet: &ResNetArch, obs_size: usize, mut r: [usize; 4]) -> [usize; 4] {
-    let [scratch, map, patches] = crate::nn::resnet::regions(resnet, obs_size);
-    r[0] = max(r[0], scratch);
-    r[1] = max(r[1], map);
-    r[2] = max(r[2], patches.div_ceil(2));
-    r
-}
-
 /// Words holding `bytes` bytes.
 const fn words(bytes: usize) -> usize {
     bytes.div_ceil(4)
@@ -61,14 +52,14 @@ impl Q8Layout {
                 r = conv_regions(convs, arch.obs_size, MR, r);
                 r[2] = max(r[2], convs.flat_dim(arch.obs_size));
             }
-            EncoderArch::ResNet18(resnet) => r = resnet_regions(&resnet, arch.obs_size, r),
+            EncoderArch::ResNet18(resnet) => r = resnet_regions(&resnet, arch.obs_size, 2, r),
         }
         // The context encoder (`cawm`) runs in the same regions at an episode start.
         if let Some(convs) = arch.context_convs() {
             r = conv_regions(convs, arch.obs_size, MR, r);
         }
         if let Some(resnet) = arch.context_resnet() {
-            r = resnet_regions(&resnet, arch.obs_size, r);
+            r = resnet_regions(&resnet, arch.obs_size, 2, r);
         }
         let [even, odd, patches, wide] = r;
         let patches = max(patches, arch.lstm.input_dim);
@@ -198,7 +189,7 @@ pub(crate) fn infer_context(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, input
         ContextEncoderArch::ResNet18(resnet) => {
             let glimpse = q8_input(input);
             let size = arch.obs_size;
-            resnet18_q8(
+            resnet18::<Q8>(
                 &resnet,
                 &w.ctx_resnet,
                 &glimpse,
@@ -232,9 +223,10 @@ fn conv_stack_q8(
     (even, odd): (&mut [u8], &mut [u8]),
     (wide, patches): (&mut [i16], &mut [i16]),
 ) -> bool {
-    let glimpse = q8_input(input);
     // The glimpse as CHW planes in the odd region (free until the second convolution).
-    window_to_chw(&glimpse, odd);
+    if let Input::Hwc(window) = input {
+        window_to_chw(window, odd);
+    }
     let channels = convs.layer(0).in_channels;
     let mut side = obs_size;
     for (i, layer) in convs.layers().iter().enumerate() {
@@ -270,21 +262,7 @@ fn conv_stack_q8(
 /// The agent's glimpse (a window of a `u8` image) as the q8 kernels' input.
 fn q8_input<'a>(input: &Input<'a>) -> Q8Input<'a> {
     match *input {
-        Input::Hwc {
-            pixels,
-            width,
-            height,
-            x0,
-            y0,
-            side,
-        } => Q8Input::Hwc {
-            pixels,
-            width,
-            height,
-            x0,
-            y0,
-            side,
-        },
+        Input::Hwc(window) => Q8Input::Hwc(window),
         // The agent only ever passes glimpses of u8 images.
         Input::Chw { side, .. } => Q8Input::Chw { data: &[], side },
     }
@@ -381,7 +359,7 @@ pub(crate) fn forward(
         EncoderArch::ResNet18(resnet) => {
             let glimpse = q8_input(input);
             let size = arch.obs_size;
-            resnet18_q8(&resnet, &w.resnet, &glimpse, size, even, odd, patches, fc);
+            resnet18::<Q8>(&resnet, &w.resnet, &glimpse, size, even, odd, patches, fc);
             // z = the pooled mean in the LSTM input's scale: S_c * s_y / (N s_x).
             let (m, shift) = requant_row(w.q8.pool_rq.bytes(), 0);
             for (q, &s) in z.iter_mut().zip(fc.iter()) {

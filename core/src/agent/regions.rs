@@ -1,7 +1,7 @@
 //! Region sizes shared by the f32 workspace layout ([`super::workspace`]) and the q8 one
 //! ([`super::q8`]): both import from here, and neither from the other's sizing.
 
-use crate::model::ConvStack;
+use crate::model::{ConvStack, ResNetArch};
 
 /// `max` in a `const fn` (shared by the f32 and q8 layouts).
 pub(crate) const fn max(a: usize, b: usize) -> usize {
@@ -31,5 +31,21 @@ pub(crate) const fn conv_regions(
         side = os;
         i += 1;
     }
+    r
+}
+
+/// A ResNet-18's regions (`nn::resnet::regions`) folded into `r`: its scratch in the even
+/// region, its block-input map in the odd one, its patches in the patches region, which holds
+/// `patches_per_element` patch values per element (f32: 1; q8: 2, bytes in an `i16` scratch).
+pub(crate) const fn resnet_regions(
+    resnet: &ResNetArch,
+    obs_size: usize,
+    patches_per_element: usize,
+    mut r: [usize; 4],
+) -> [usize; 4] {
+    let [scratch, map, patches] = crate::nn::resnet::regions(resnet, obs_size);
+    r[0] = max(r[0], scratch);
+    r[1] = max(r[1], map);
+    r[2] = max(r[2], patches.div_ceil(patches_per_element));
     r
 }

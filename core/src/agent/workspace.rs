@@ -9,8 +9,8 @@
 //! once per convolution).
 
 use super::q8::Q8Layout;
-use super::regions::{conv_regions, max};
-use crate::model::{ContextArch, ContextEncoderArch, EncoderArch, ModelArch, ResNetArch};
+use super::regions::{conv_regions, max, resnet_regions};
+use crate::model::{ContextArch, ContextEncoderArch, EncoderArch, ModelArch};
 use crate::weights::Precision;
 
 /// Offsets and lengths of the workspace regions for one architecture.
@@ -27,16 +27,6 @@ pub(crate) struct Layout {
     pub(crate) total: usize,
 }
 
-/// [`conv_regions`] for a ResNet-18: its scratch in the even region, its block-input map in
-/// the odd one, its patches in the patches region.
-const fn resnet_regions(resnet: &ResNetArch, obs_size: usize, mut r: [usize; 4]) -> [usize; 4] {
-    let [scratch, map, patches] = crate::nn::resnet::regions(resnet, obs_size);
-    r[0] = max(r[0], scratch);
-    r[1] = max(r[1], map);
-    r[2] = max(r[2], patches);
-    r
-}
-
 impl Layout {
     /// The layout for `arch`. The context encoder (`cawm`) runs in the encoder's regions at an
     /// episode start.
@@ -49,14 +39,14 @@ impl Layout {
             r = conv_regions(convs, arch.obs_size, 0, r);
         }
         if let EncoderArch::ResNet18(resnet) = arch.encoder {
-            r = resnet_regions(&resnet, arch.obs_size, r);
+            r = resnet_regions(&resnet, arch.obs_size, 1, r);
         }
         if let Some(ContextArch {
             encoder: ContextEncoderArch::ResNet18(resnet),
             ..
         }) = arch.context()
         {
-            r = resnet_regions(&resnet, arch.obs_size, r);
+            r = resnet_regions(&resnet, arch.obs_size, 1, r);
         }
         let [even, odd, patches, _] = r;
         let hidden = arch.lstm.hidden;

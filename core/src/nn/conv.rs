@@ -11,55 +11,15 @@
 
 use super::activation::relu;
 use super::elem::Elem;
+use super::input::{self, valid_range};
 use super::kernel::{CONV_MR, Kernels, multiversion};
 use super::with_elem;
 use crate::model::ConvLayer;
 use crate::weights::Tensor;
 
-/// The input of a convolution: one image of `side x side` pixels.
-#[derive(Clone, Copy, Debug)]
-pub(crate) enum Input<'a> {
-    /// `[channels, side, side]` f32.
-    Chw {
-        /// The planes.
-        data: &'a [f32],
-        /// Side in pixels.
-        side: usize,
-    },
-    /// A `side x side` window of an HWC `u8` image of `width x height` pixels: window pixel
-    /// `(x, y)` is image pixel `(x0 + x, y0 + y)`, 0 outside the image, values scaled by 1/255.
-    Hwc {
-        /// RGB bytes, row-major.
-        pixels: &'a [u8],
-        /// Image width.
-        width: usize,
-        /// Image height.
-        height: usize,
-        /// Window origin, image x.
-        x0: i32,
-        /// Window origin, image y.
-        y0: i32,
-        /// Window side.
-        side: usize,
-    },
-}
-
-impl Input<'_> {
-    fn side(&self) -> usize {
-        match *self {
-            Input::Chw { side, .. } | Input::Hwc { side, .. } => side,
-        }
-    }
-}
-
-/// Valid `k` offsets of a patch starting at `start` (may be negative) on an axis whose valid
-/// coordinates are `lo..hi`: the kernel offsets `a..b` that land inside.
-#[inline]
-fn valid_range(start: isize, k: usize, lo: isize, hi: isize) -> (usize, usize) {
-    let a = (lo - start).clamp(0, k as isize) as usize;
-    let b = (hi - start).clamp(a as isize, k as isize) as usize;
-    (a, b)
-}
+/// The input of an f32 convolution: f32 planes, or a window of a `u8` image read scaled by
+/// 1/255 ([`input::Input`]).
+pub(crate) type Input<'a> = input::Input<'a, f32>;
 
 /// Write the patches of output row `oy` into `patches` (`[out_side, in * k * k]`). Inlined
 /// into each path's copy of the layer, so that its copies vectorize with that path's registers.
@@ -110,20 +70,11 @@ fn fill_patches(
                     }
                 }
             }
-            Input::Hwc {
-                pixels,
-                width,
-                height,
-                x0,
-                y0,
-                side,
-            } => {
+            Input::Hwc(window) => {
                 // Inside the window and inside the image.
-                let (wx0, wy0) = (x0 as isize, y0 as isize);
-                let x_hi = (side as isize).min(width as isize - wx0);
-                let y_hi = (side as isize).min(height as isize - wy0);
-                let (xa, xb) = valid_range(ix0, k, (-wx0).max(0), x_hi);
-                let (ya, yb) = valid_range(iy0, k, (-wy0).max(0), y_hi);
+                let ((xa, xb), (ya, yb)) = window.taps(ix0, iy0, k);
+                let (pixels, width) = (window.pixels, window.width);
+                let (wx0, wy0) = (window.x0 as isize, window.y0 as isize);
                 if (xa, xb, ya, yb) == (0, k, 0, k) && layer.in_channels == 3 {
                     // Whole patch inside the image: one pass over its RGB rows.
                     let y = (wy0 + iy0) as usize;
@@ -406,6 +357,7 @@ impl Rows<'_> {
 mod tests {
     extern crate std;
     use super::*;
+    use crate::nn::input::Window;
     use crate::rng::Rng;
     use std::vec;
     use std::vec::Vec;
@@ -499,19 +451,17 @@ mod tests {
         let pixels: Vec<u8> = (0..width * height * 3)
             .map(|_| rng.below(256) as u8)
             .collect();
-        let (x0, y0) = (-3i32, -5i32);
-        let mut chw = vec![0.0f32; 3 * side * side];
-        for c in 0..3 {
-            for y in 0..side {
-                for x in 0..side {
-                    let (ix, iy) = (x as i32 + x0, y as i32 + y0);
-                    if ix >= 0 && iy >= 0 && (ix as usize) < width && (iy as usize) < height {
-                        let px = pixels[(iy as usize * width + ix as usize) * 3 + c];
-                        chw[(c * side + y) * side + x] = px as f32 * (1.0 / 255.0);
-                    }
-                }
-            }
-        }
+        let window = Window {
+            pixels: &pixels,
+            width,
+            height,
+            x0: -3,
+            y0: -5,
+            side,
+        };
+        let chw: Vec<f32> = (0..3 * side * side)
+            .map(|i| window.at(i / (side * side), i % side, i / side % side) as f32 * (1.0 / 255.0))
+            .collect();
         let w: Vec<f32> = (0..layer.weight_len())
             .map(|_| rng.next_f32() - 0.5)
             .collect();
@@ -522,17 +472,7 @@ mod tests {
         let expected = conv_ref(&layer, &chw, side, &w, &b);
         let os = layer.out_size(side);
         let mut patches = vec![f32::NAN; os * 48];
-        for input in [
-            Input::Chw { data: &chw, side },
-            Input::Hwc {
-                pixels: &pixels,
-                width,
-                height,
-                x0,
-                y0,
-                side,
-            },
-        ] {
+        for input in [Input::Chw { data: &chw, side }, Input::Hwc(window)] {
             let mut out = vec![f32::NAN; expected.len()];
             conv2d_relu(&layer, &input, wt, bt, &mut patches, &mut out);
             for (a, e) in out.iter().zip(&expected) {

@@ -15,6 +15,7 @@ pub(crate) mod depthwise;
 pub(crate) mod dot;
 pub(crate) mod efficientnet;
 pub(crate) mod elem;
+pub(crate) mod input;
 pub(crate) mod kernel;
 pub(crate) mod kernel_path;
 pub(crate) mod linear;

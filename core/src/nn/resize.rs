@@ -11,20 +11,7 @@ use crate::model::efficientnet::bilinear_taps;
 fn sample(input: &Input<'_>, c: usize, y: usize, x: usize) -> f32 {
     match *input {
         Input::Chw { data, side } => data[(c * side + y) * side + x],
-        Input::Hwc {
-            pixels,
-            width,
-            height,
-            x0,
-            y0,
-            ..
-        } => {
-            let (ix, iy) = (x0 as isize + x as isize, y0 as isize + y as isize);
-            if ix < 0 || iy < 0 || ix as usize >= width || iy as usize >= height {
-                return 0.0;
-            }
-            pixels[(iy as usize * width + ix as usize) * 3 + c] as f32 * (1.0 / 255.0)
-        }
+        Input::Hwc(window) => window.at(c, x, y) as f32 * (1.0 / 255.0),
     }
 }
 
@@ -43,9 +30,7 @@ pub(crate) fn resize_into(
     f: impl Fn(f32) -> f32,
     dst: &mut [f32],
 ) {
-    let src = match *input {
-        Input::Chw { side, .. } | Input::Hwc { side, .. } => side,
-    };
+    let src = input.side();
     dst[..3 * pitch * pitch].fill(0.0);
     for c in 0..3 {
         let plane = &mut dst[c * pitch * pitch..(c + 1) * pitch * pitch];

@@ -1,5 +1,7 @@
 //! The ResNet-18 trunk (`model::arch`, "Encoders"), BatchNorm folded into every convolution:
-//! the `paper` preset's observation encoder and its `cawm` context encoder, one code.
+//! the `paper` preset's observation encoder and its `cawm` context encoder, one code, and one
+//! walk over the blocks for every element kind: [`resnet18`] is generic over [`ResNetOps`],
+//! the per-layer operations of f32/f16 ([`Float`]) and of q8 (`nn::q8::resnet::Q8`).
 //!
 //! ```text
 //! input [3, 84, 84] -> stem 7x7/2 + ReLU  [64, 42, 42]   (scratch)
@@ -13,13 +15,19 @@
 //! `u`; `map` holds the block input `x`. A block without projection writes `conv1(x)` to `t`
 //! and `relu(conv2(t) + x)` to `u`, which becomes the next `x`; a block with one writes
 //! `down(x)` to `u` and `relu(conv2(t) + u)` over `x`, which is dead by then. The residual add
-//! and its ReLU are the epilogue of `conv2` ([`Epilogue::AddRelu`]): no extra pass, no fourth
-//! map.
+//! and its ReLU are the epilogue of `conv2` ([`TrunkEpilogue::AddInput`],
+//! [`TrunkEpilogue::AddProjection`]): no extra pass, no fourth map.
+//!
+//! The trait holds only what differs between the kinds (how a convolution reads its tensors
+//! and which epilogue it runs, how the stem reads the glimpse, how the last map is pooled);
+//! each kind's convolution is its own kernel, dispatched per SIMD path as before
+//! (`nn::kernel_path`), so sharing the walk costs nothing at run time.
 
-use super::conv::{Epilogue, Input, conv2d};
+use super::conv::{Epilogue, conv2d};
+use super::input::Input;
 use super::pool::{global_avg_pool, max_pool2d};
-use crate::model::ResNetArch;
-use crate::weights::ResNetTensors;
+use crate::model::{ConvLayer, ResNetArch};
+use crate::weights::{ConvTensors, ResNetTensors};
 
 const fn max(a: usize, b: usize) -> usize {
     if a > b { a } else { b }
@@ -63,49 +71,128 @@ pub(crate) const fn regions(resnet: &ResNetArch, side: usize) -> [usize; 3] {
     [max(stem_out, 2 * map), map, patches]
 }
 
+/// What ends one convolution of the trunk, in the trunk's terms (each element kind maps it to
+/// its own epilogue).
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum TrunkEpilogue<'a, T> {
+    /// `relu(y)`: the stem and each block's `conv1`.
+    Relu,
+    /// `y`, no activation: a projection shortcut (`down`), whose output meets the residual add.
+    Projection,
+    /// `relu(y + x)`: a block's `conv2` adding the block input `x` (identity shortcut).
+    AddInput(&'a [T]),
+    /// `relu(y + d)`: a block's `conv2` adding the projection's output `d`.
+    AddProjection(&'a [T]),
+}
+
+/// The per-layer operations of a ResNet-18 trunk on one element kind: what [`resnet18`] needs
+/// beyond the walk itself (the max-pool is `nn::pool::max_pool2d` for every kind).
+pub(crate) trait ResNetOps {
+    /// An element of a feature map (`f32`; q8: `u8`).
+    type Map: Copy + PartialOrd;
+    /// An element of the im2col scratch (`f32`; q8: `i16`, read as bytes).
+    type Patch;
+    /// An element of the pooled feature (`f32` means; q8: `i32` sums).
+    type Pooled;
+
+    /// The stem's input: `input` itself, or the window as planes written into `planes` (free
+    /// until the max-pool) where the kind's convolution gathers from planes only.
+    fn stem_input<'a>(
+        input: &Input<'a, Self::Map>,
+        planes: &'a mut [Self::Map],
+    ) -> Input<'a, Self::Map>;
+
+    /// `out = epilogue(conv(input, t.w) + t.b)` (`[out_channels, out_side, out_side]`).
+    fn conv(
+        layer: &ConvLayer,
+        input: &Input<'_, Self::Map>,
+        t: &ConvTensors<'_>,
+        epilogue: TrunkEpilogue<'_, Self::Map>,
+        patches: &mut [Self::Patch],
+        out: &mut [Self::Map],
+    );
+
+    /// The pooled feature of `x` (`[out.len(), n]`) into `out`.
+    fn pool(x: &[Self::Map], n: usize, out: &mut [Self::Pooled]);
+}
+
+/// f32 maps, weights stored as f32 or f16 (`nn::conv`).
+pub(crate) struct Float;
+
+impl ResNetOps for Float {
+    type Map = f32;
+    type Patch = f32;
+    type Pooled = f32;
+
+    #[inline(always)]
+    fn stem_input<'a>(input: &Input<'a, f32>, _planes: &'a mut [f32]) -> Input<'a, f32> {
+        // The f32 stem reads its patches straight from the window.
+        *input
+    }
+
+    #[inline(always)]
+    fn conv(
+        layer: &ConvLayer,
+        input: &Input<'_, f32>,
+        t: &ConvTensors<'_>,
+        epilogue: TrunkEpilogue<'_, f32>,
+        patches: &mut [f32],
+        out: &mut [f32],
+    ) {
+        let epilogue = match epilogue {
+            TrunkEpilogue::Relu => Epilogue::Relu,
+            TrunkEpilogue::Projection => Epilogue::Identity,
+            TrunkEpilogue::AddInput(s) | TrunkEpilogue::AddProjection(s) => Epilogue::AddRelu(s),
+        };
+        conv2d(layer, input, t.w, t.b, epilogue, patches, out);
+    }
+
+    #[inline(always)]
+    fn pool(x: &[f32], _n: usize, out: &mut [f32]) {
+        global_avg_pool(x, out);
+    }
+}
+
 /// The pooled ResNet-18 feature of `input` (`side x side`) into `out`
-/// (`[resnet.feature_dim()]`), in the regions of [`regions`] (at least that long each).
+/// (`[resnet.feature_dim()]`), in the regions of [`regions`] (at least that long each, in
+/// elements of the kind: q8's `patches` holds them as bytes, half as many `i16`).
 ///
 /// # Shapes
 ///
 /// - `input`: `[3, side, side]`
 /// - `out`: `[512]`
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn resnet18(
+pub(crate) fn resnet18<K: ResNetOps>(
     resnet: &ResNetArch,
     t: &ResNetTensors<'_>,
-    input: &Input<'_>,
+    input: &Input<'_, K::Map>,
     side: usize,
-    scratch: &mut [f32],
-    map: &mut [f32],
-    patches: &mut [f32],
-    out: &mut [f32],
+    scratch: &mut [K::Map],
+    map: &mut [K::Map],
+    patches: &mut [K::Patch],
+    out: &mut [K::Pooled],
 ) {
     let [_, map_len, _] = regions(resnet, side);
     let stem = resnet.stem;
     let s = stem.out_size(side);
     let ch = stem.out_channels;
-    let stem_out = &mut scratch[..ch * s * s];
-    conv2d(
-        &stem,
-        input,
-        t.stem.w,
-        t.stem.b,
-        Epilogue::Relu,
-        patches,
-        stem_out,
-    ); // [64, 42, 42]
+    {
+        let first = K::stem_input(input, map);
+        let out = &mut scratch[..ch * s * s];
+        K::conv(&stem, &first, &t.stem, TrunkEpilogue::Relu, patches, out); // [64, 42, 42]
+    }
     let mut side = ResNetArch::pool_out_size(s);
     let pool = (
         ResNetArch::POOL_KERNEL,
         ResNetArch::POOL_STRIDE,
         ResNetArch::POOL_PADDING,
     );
+    let stem_out = &scratch[..ch * s * s];
     max_pool2d(stem_out, ch, s, pool, &mut map[..ch * side * side]); // [64, 21, 21]
     let (t0, rest) = scratch.split_at_mut(map_len);
-    let mut x: &mut [f32] = &mut map[..map_len];
-    let tmp: &mut [f32] = t0;
-    let mut u: &mut [f32] = &mut rest[..map_len];
+    let mut x: &mut [K::Map] = &mut map[..map_len];
+    let tmp: &mut [K::Map] = t0;
+    let mut u: &mut [K::Map] = &mut rest[..map_len];
     let mut channels = ch;
     for stage in 0..4 {
         for block in 0..resnet.blocks[stage] {
@@ -114,59 +201,29 @@ pub(crate) fn resnet18(
             let os = b.conv1.out_size(side);
             let n = b.conv1.out_channels * os * os;
             let src = Input::Chw { data: x, side };
-            conv2d(
-                &b.conv1,
-                &src,
-                w.conv1.w,
-                w.conv1.b,
-                Epilogue::Relu,
-                patches,
-                &mut tmp[..n],
-            );
+            let relu = TrunkEpilogue::Relu;
+            K::conv(&b.conv1, &src, &w.conv1, relu, patches, &mut tmp[..n]);
             let mid = Input::Chw {
                 data: tmp,
                 side: os,
             };
             match b.down {
                 None => {
-                    let skip = Epilogue::AddRelu(&x[..n]);
-                    conv2d(
-                        &b.conv2,
-                        &mid,
-                        w.conv2.w,
-                        w.conv2.b,
-                        skip,
-                        patches,
-                        &mut u[..n],
-                    );
+                    let add = TrunkEpilogue::AddInput(&x[..n]);
+                    K::conv(&b.conv2, &mid, &w.conv2, add, patches, &mut u[..n]);
                     core::mem::swap(&mut x, &mut u);
                 }
                 Some(down) => {
-                    let (dw, db) = (w.down.w, w.down.b);
-                    conv2d(
-                        &down,
-                        &src,
-                        dw,
-                        db,
-                        Epilogue::Identity,
-                        patches,
-                        &mut u[..n],
-                    );
-                    let skip = Epilogue::AddRelu(&u[..n]);
-                    conv2d(
-                        &b.conv2,
-                        &mid,
-                        w.conv2.w,
-                        w.conv2.b,
-                        skip,
-                        patches,
-                        &mut x[..n],
-                    );
+                    let project = TrunkEpilogue::Projection;
+                    K::conv(&down, &src, &w.down, project, patches, &mut u[..n]);
+                    let add = TrunkEpilogue::AddProjection(&u[..n]);
+                    K::conv(&b.conv2, &mid, &w.conv2, add, patches, &mut x[..n]);
                 }
             }
             side = os;
             channels = b.conv2.out_channels;
         }
     }
-    global_avg_pool(&x[..channels * side * side], &mut out[..channels]); // [512]
+    let n = side * side;
+    K::pool(&x[..channels * n], n, &mut out[..channels]); // [512]
 }

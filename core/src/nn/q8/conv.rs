@@ -13,57 +13,23 @@ pub(crate) const MR: usize = 4;
 /// Positions per tile.
 const NR: usize = 4;
 use crate::model::ConvLayer;
+use crate::nn::input::{self, Window, valid_range};
 
-/// The input of a q8 convolution: one `side x side` image of `u8` values.
-#[derive(Clone, Copy, Debug)]
-pub(crate) enum Input<'a> {
-    /// `[channels, side, side]`.
-    Chw {
-        /// The planes.
-        data: &'a [u8],
-        /// Side in pixels.
-        side: usize,
-    },
-    /// A `side x side` window of an HWC `u8` image of `width x height` pixels: window pixel
-    /// `(x, y)` is image pixel `(x0 + x, y0 + y)`, 0 outside the image.
-    Hwc {
-        /// RGB bytes, row-major.
-        pixels: &'a [u8],
-        /// Image width.
-        width: usize,
-        /// Image height.
-        height: usize,
-        /// Window origin, image x.
-        x0: i32,
-        /// Window origin, image y.
-        y0: i32,
-        /// Window side.
-        side: usize,
-    },
-}
+/// The input of a q8 convolution: `u8` planes, or a window of a `u8` image read as it is
+/// ([`input::Input`]).
+pub(crate) type Input<'a> = input::Input<'a, u8>;
 
-impl Input<'_> {
-    fn side(&self) -> usize {
-        match *self {
-            Input::Chw { side, .. } | Input::Hwc { side, .. } => side,
-        }
-    }
-}
-
-/// The `side x side` window of an HWC image (`Input::Hwc`) as `[3, side, side]` planes in
-/// `planes` (0 outside the image), so that a convolution gathers contiguous rows.
-pub(crate) fn window_to_chw(input: &Input<'_>, planes: &mut [u8]) {
-    let Input::Hwc {
+/// The `side x side` window of an HWC image as `[3, side, side]` planes in `planes` (0 outside
+/// the image), so that a convolution gathers contiguous rows.
+pub(crate) fn window_to_chw(window: &Window<'_>, planes: &mut [u8]) {
+    let Window {
         pixels,
         width,
         height,
         x0,
         y0,
         side,
-    } = *input
-    else {
-        return;
-    };
+    } = *window;
     let planes = &mut planes[..3 * side * side];
     planes.fill(0);
     let (xa, xb) = valid_range(x0 as isize, side, 0, width as isize);
@@ -119,14 +85,6 @@ fn chw_interior_any(patch: &mut [u8], data: &[u8], side: usize, k: usize, iy0: u
     }
 }
 
-/// The `k` offsets `a..b` of a patch starting at `start` that land in `lo..hi`.
-#[inline]
-fn valid_range(start: isize, k: usize, lo: isize, hi: isize) -> (usize, usize) {
-    let a = (lo - start).clamp(0, k as isize) as usize;
-    let b = (hi - start).clamp(a as isize, k as isize) as usize;
-    (a, b)
-}
-
 /// The patches of the output positions `p0..p0 + patches.len() / kk` (row-major over the
 /// `os x os` output) into `patches` (inlined into each path's copy of the layer).
 #[inline(always)]
@@ -179,19 +137,10 @@ fn fill_patches(layer: &ConvLayer, input: &Input<'_>, os: usize, p0: usize, patc
                     }
                 }
             }
-            Input::Hwc {
-                pixels,
-                width,
-                height,
-                x0,
-                y0,
-                side,
-            } => {
-                let (wx0, wy0) = (x0 as isize, y0 as isize);
-                let x_hi = (side as isize).min(width as isize - wx0);
-                let y_hi = (side as isize).min(height as isize - wy0);
-                let (xa, xb) = valid_range(ix0, k, (-wx0).max(0), x_hi);
-                let (ya, yb) = valid_range(iy0, k, (-wy0).max(0), y_hi);
+            Input::Hwc(window) => {
+                let ((xa, xb), (ya, yb)) = window.taps(ix0, iy0, k);
+                let (pixels, width) = (window.pixels, window.width);
+                let (wx0, wy0) = (window.x0 as isize, window.y0 as isize);
                 for c in 0..layer.in_channels {
                     for ky in 0..k {
                         let dst = &mut patch[(c * k + ky) * k..(c * k + ky + 1) * k];
@@ -591,19 +540,17 @@ mod tests {
         let pixels: Vec<u8> = (0..width * height * 3)
             .map(|_| rng.below(256) as u8)
             .collect();
-        let (x0, y0) = (-3i32, -5i32);
-        let mut chw = vec![0u8; 3 * side * side];
-        for c in 0..3 {
-            for y in 0..side {
-                for x in 0..side {
-                    let (ix, iy) = (x as i32 + x0, y as i32 + y0);
-                    if ix >= 0 && iy >= 0 && (ix as usize) < width && (iy as usize) < height {
-                        chw[(c * side + y) * side + x] =
-                            pixels[(iy as usize * width + ix as usize) * 3 + c];
-                    }
-                }
-            }
-        }
+        let window = Window {
+            pixels: &pixels,
+            width,
+            height,
+            x0: -3,
+            y0: -5,
+            side,
+        };
+        let chw: Vec<u8> = (0..3 * side * side)
+            .map(|i| window.at(i / (side * side), i % side, i / side % side))
+            .collect();
         let w: Vec<i8> = (0..layer.weight_len())
             .map(|_| (rng.below(255) as i32 - 127) as i8)
             .collect();
@@ -624,32 +571,12 @@ mod tests {
         let os = layer.out_size(side);
         let mut wide = vec![0x5A5Ai16; 6 * 48];
         let mut planes = vec![7u8; 3 * side * side];
-        window_to_chw(
-            &Input::Hwc {
-                pixels: &pixels,
-                width,
-                height,
-                x0,
-                y0,
-                side,
-            },
-            &mut planes,
-        );
+        window_to_chw(&window, &mut planes);
         assert_eq!(planes, chw);
         // The layout's scratch (bands of two output rows), and bands that end mid-row.
         for scratch in [os * 48, os * 48 + 100] {
             let mut patches = vec![0x5A5Ai16; scratch];
-            for input in [
-                Input::Chw { data: &chw, side },
-                Input::Hwc {
-                    pixels: &pixels,
-                    width,
-                    height,
-                    x0,
-                    y0,
-                    side,
-                },
-            ] {
+            for input in [Input::Chw { data: &chw, side }, Input::Hwc(window)] {
                 let mut out = vec![0x55u8; expected.len()];
                 conv2d_relu_q8(
                     &layer,

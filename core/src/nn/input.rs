@@ -1,0 +1,128 @@
+//! The input of a convolution, for every element kind: planes of the kind's values, or a
+//! window of an HWC `u8` image read in place (a glimpse, or a crop of a scene), so that an
+//! observation is never converted as a whole. One definition for the f32 kernels
+//! (`nn::conv::Input`, `Input<'_, f32>`) and the q8 ones (`nn::q8::conv::Input`,
+//! `Input<'_, u8>`).
+
+/// A `side x side` window of an HWC `u8` image of `width x height` pixels: window pixel
+/// `(x, y)` is image pixel `(x0 + x, y0 + y)`, 0 outside the image. The f32 kernels read its
+/// values scaled by 1/255 (as `env::hwc_to_chw_f32` does), the q8 ones as they are.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Window<'a> {
+    /// RGB bytes, row-major.
+    pub(crate) pixels: &'a [u8],
+    /// Image width.
+    pub(crate) width: usize,
+    /// Image height.
+    pub(crate) height: usize,
+    /// Window origin, image x.
+    pub(crate) x0: i32,
+    /// Window origin, image y.
+    pub(crate) y0: i32,
+    /// Window side.
+    pub(crate) side: usize,
+}
+
+impl Window<'_> {
+    /// The kernel offsets `(xa..xb, ya..yb)` of a `k x k` patch whose top-left tap is window
+    /// pixel `(ix0, iy0)` (may be negative) that land inside both the window and the image.
+    #[inline(always)]
+    pub(crate) fn taps(
+        &self,
+        ix0: isize,
+        iy0: isize,
+        k: usize,
+    ) -> ((usize, usize), (usize, usize)) {
+        let (wx0, wy0) = (self.x0 as isize, self.y0 as isize);
+        let x_hi = (self.side as isize).min(self.width as isize - wx0);
+        let y_hi = (self.side as isize).min(self.height as isize - wy0);
+        (
+            valid_range(ix0, k, (-wx0).max(0), x_hi),
+            valid_range(iy0, k, (-wy0).max(0), y_hi),
+        )
+    }
+
+    /// The byte of channel `c` at window pixel `(x, y)` (0 outside the image).
+    #[inline]
+    pub(crate) fn at(&self, c: usize, x: usize, y: usize) -> u8 {
+        let (ix, iy) = (self.x0 as isize + x as isize, self.y0 as isize + y as isize);
+        if ix < 0 || iy < 0 || ix as usize >= self.width || iy as usize >= self.height {
+            return 0;
+        }
+        self.pixels[(iy as usize * self.width + ix as usize) * 3 + c]
+    }
+}
+
+/// The input of a convolution: one image of `side x side` pixels.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Input<'a, T> {
+    /// `[channels, side, side]` values of the element kind.
+    Chw {
+        /// The planes.
+        data: &'a [T],
+        /// Side in pixels.
+        side: usize,
+    },
+    /// A window of an RGB image.
+    Hwc(Window<'a>),
+}
+
+impl<T> Input<'_, T> {
+    /// Side in pixels.
+    #[inline]
+    pub(crate) fn side(&self) -> usize {
+        match self {
+            Input::Chw { side, .. } => *side,
+            Input::Hwc(w) => w.side,
+        }
+    }
+}
+
+/// The `k` offsets `a..b` of a patch starting at `start` (may be negative) that land in the
+/// valid coordinates `lo..hi` of an axis.
+#[inline]
+pub(crate) fn valid_range(start: isize, k: usize, lo: isize, hi: isize) -> (usize, usize) {
+    let a = (lo - start).clamp(0, k as isize) as usize;
+    let b = (hi - start).clamp(a as isize, k as isize) as usize;
+    (a, b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn window_taps_stop_at_the_image_edge_and_at_the_window_edge() {
+        // A 4x3 image, a 5x5 window from (-1, 1): window x 1..5 and y 0..2 are in the image.
+        let pixels = [0u8; 4 * 3 * 3];
+        let w = Window {
+            pixels: &pixels,
+            width: 4,
+            height: 3,
+            x0: -1,
+            y0: 1,
+            side: 5,
+        };
+        // A 3x3 patch at window (-1, -1): x taps 2..3 (window x 1), y taps 1..3 (window y 0, 1).
+        assert_eq!(w.taps(-1, -1, 3), ((2, 3), (1, 3)));
+        // At window (3, 1): x taps 0..2 (window x 3, 4), y tap 0 (window y 1).
+        assert_eq!(w.taps(3, 1, 3), ((0, 2), (0, 1)));
+        assert_eq!(w.at(0, 0, 0), 0);
+    }
+
+    #[test]
+    fn window_reads_rgb_bytes_and_zero_outside() {
+        let pixels: [u8; 2 * 2 * 3] = core::array::from_fn(|i| i as u8 + 1);
+        let w = Window {
+            pixels: &pixels,
+            width: 2,
+            height: 2,
+            x0: 1,
+            y0: 0,
+            side: 2,
+        };
+        // Window (0, 1) is image (1, 1): bytes 9..12.
+        assert_eq!([w.at(0, 0, 1), w.at(1, 0, 1), w.at(2, 0, 1)], [10, 11, 12]);
+        assert_eq!(w.at(0, 1, 0), 0);
+    }
+}
