@@ -261,7 +261,8 @@ impl<'a> Float<'a> {
         for (i, l) in self.convs.iter().enumerate() {
             let w = self.get(&format!("encoder.conv{i}.w"));
             let b = self.get(&format!("encoder.conv{i}.b"));
-            x = conv_relu(l, &x, side, w, b);
+            x = conv(l, &x, side, w, b);
+            relu(&mut x);
             side = l.out_size(side);
             samples[i].extend_from_slice(&x);
         }
@@ -303,7 +304,8 @@ impl<'a> Float<'a> {
                 for (i, l) in self.ctx_convs.iter().enumerate() {
                     let w = self.get(&format!("context.encoder.conv{i}.w"));
                     let b = self.get(&format!("context.encoder.conv{i}.b"));
-                    x = conv_relu(l, &x, side, w, b);
+                    x = conv(l, &x, side, w, b);
+                    relu(&mut x);
                     side = l.out_size(side);
                     samples[i].extend_from_slice(&x);
                 }
@@ -665,7 +667,7 @@ impl Float<'_> {
                 self.get(&format!("{name}.w")),
                 self.get(&format!("{name}.b")),
             );
-            conv_f32(l, x, side, w, b)
+            conv(l, x, side, w, b)
         };
         let size = self.arch.obs_size;
         let stem = format!("{prefix}.stem");
@@ -716,56 +718,6 @@ fn relu(v: &mut [f32]) {
     for x in v {
         *x = x.max(0.0);
     }
-}
-
-/// `conv(x, w) + b` on `[c, side, side]` f32 planes, by im2col patches and 8-lane dot products
-/// (fast enough to calibrate a ResNet-18 on hundreds of observations).
-fn conv_f32(l: &ConvLayer, x: &[f32], side: usize, w: &[f32], b: &[f32]) -> Vec<f32> {
-    let os = l.out_size(side);
-    let (k, st, p) = (l.kernel, l.stride, l.padding as isize);
-    let kk = l.in_channels * k * k;
-    let mut patch = vec![0.0f32; kk];
-    let mut y = vec![0.0f32; l.out_channels * os * os];
-    for oy in 0..os {
-        for ox in 0..os {
-            for c in 0..l.in_channels {
-                for ky in 0..k {
-                    let iy = (oy * st + ky) as isize - p;
-                    for kx in 0..k {
-                        let ix = (ox * st + kx) as isize - p;
-                        let inside = iy >= 0 && ix >= 0 && iy < side as isize && ix < side as isize;
-                        patch[(c * k + ky) * k + kx] = if inside {
-                            x[(c * side + iy as usize) * side + ix as usize]
-                        } else {
-                            0.0
-                        };
-                    }
-                }
-            }
-            for (o, wr) in w.chunks_exact(kk).enumerate() {
-                y[(o * os + oy) * os + ox] = b[o] + dot8(wr, &patch);
-            }
-        }
-    }
-    y
-}
-
-/// A dot product in 8 lanes (vectorizes without reassociating a single sum).
-fn dot8(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let tail: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    acc.iter().sum::<f32>() + tail
 }
 
 /// The ResNet stem's max-pool (`ResNetArch::POOL_*`) over the taps inside each window.
@@ -889,44 +841,60 @@ fn le_i32(v: &[i32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-/// `relu(conv(x, w) + b)` on `[c, side, side]` f32 planes.
-fn conv_relu(l: &ConvLayer, x: &[f32], side: usize, w: &[f32], b: &[f32]) -> Vec<f32> {
+/// `conv(x, w) + b` on `[c, side, side]` f32 planes with zero padding: the quantizer's one
+/// float convolution (and the core tests' float reference, `core/tests/common`). Each output
+/// is the bias plus its products in the weight's `[in, kh, kw]` order, summed one after the
+/// other (the textbook loop's sums, a padded tap adding a zero). Vectorized across `LANES`
+/// output positions, whose patches are gathered transposed (`[in * k * k, positions]`), so
+/// that a ResNet-18 on hundreds of calibration glimpses stays fast without reordering a sum.
+pub(crate) fn conv(l: &ConvLayer, x: &[f32], side: usize, w: &[f32], b: &[f32]) -> Vec<f32> {
+    const LANES: usize = 8;
     let os = l.out_size(side);
     let (k, st, p) = (l.kernel, l.stride, l.padding as isize);
-    let mut y = vec![0.0f32; l.out_channels * os * os];
-    for o in 0..l.out_channels {
-        let plane = &mut y[o * os * os..(o + 1) * os * os];
-        plane.fill(b[o]);
-        for c in 0..l.in_channels {
-            let xin = &x[c * side * side..(c + 1) * side * side];
-            for ky in 0..k {
-                for kx in 0..k {
-                    let wv = w[((o * l.in_channels + c) * k + ky) * k + kx];
-                    for oy in 0..os {
-                        let iy = (oy * st + ky) as isize - p;
-                        if iy < 0 || iy >= side as isize {
-                            continue;
-                        }
-                        let xrow = &xin[iy as usize * side..(iy as usize + 1) * side];
-                        let yrow = &mut plane[oy * os..(oy + 1) * os];
-                        for (ox, yv) in yrow.iter_mut().enumerate() {
-                            let ix = (ox * st + kx) as isize - p;
-                            if ix >= 0 && ix < side as isize {
-                                *yv += wv * xrow[ix as usize];
-                            }
+    let kk = l.in_channels * k * k;
+    let n = os * os;
+    // Patch rows padded to whole tiles; padded taps and positions stay 0.
+    let pitch = n.div_ceil(LANES) * LANES;
+    let mut patches = vec![0.0f32; kk * pitch];
+    for c in 0..l.in_channels {
+        for ky in 0..k {
+            for kx in 0..k {
+                let row = &mut patches[((c * k + ky) * k + kx) * pitch..][..n];
+                for oy in 0..os {
+                    let iy = (oy * st + ky) as isize - p;
+                    if iy < 0 || iy >= side as isize {
+                        continue;
+                    }
+                    for ox in 0..os {
+                        let ix = (ox * st + kx) as isize - p;
+                        if ix >= 0 && ix < side as isize {
+                            row[oy * os + ox] = x[(c * side + iy as usize) * side + ix as usize];
                         }
                     }
                 }
             }
         }
-        for v in plane.iter_mut() {
-            *v = v.max(0.0);
+    }
+    let mut y = vec![0.0f32; l.out_channels * n];
+    for (o, wr) in w.chunks_exact(kk).enumerate() {
+        let out = &mut y[o * n..(o + 1) * n];
+        for p0 in (0..n).step_by(LANES) {
+            let mut acc = [b[o]; LANES];
+            for (t, &wv) in wr.iter().enumerate() {
+                let col = &patches[t * pitch + p0..][..LANES];
+                for j in 0..LANES {
+                    acc[j] += wv * col[j];
+                }
+            }
+            let m = LANES.min(n - p0);
+            out[p0..p0 + m].copy_from_slice(&acc[..m]);
         }
     }
     y
 }
 
-fn matvec(w: &[f32], b: &[f32], x: &[f32], rows: usize) -> Vec<f32> {
+/// `w x + b`, `w` `[rows, x.len()]` (each row summed in order).
+pub(crate) fn matvec(w: &[f32], b: &[f32], x: &[f32], rows: usize) -> Vec<f32> {
     (0..rows)
         .map(|r| {
             w[r * x.len()..(r + 1) * x.len()]

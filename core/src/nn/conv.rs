@@ -357,7 +357,7 @@ impl Rows<'_> {
 mod tests {
     extern crate std;
     use super::*;
-    use crate::nn::input::Window;
+    use crate::nn::input::fixture::TestImage;
     use crate::rng::Rng;
     use std::vec;
     use std::vec::Vec;
@@ -446,21 +446,14 @@ mod tests {
             stride: 2,
             padding: 1,
         };
-        // A 40x30 HWC image; the 17x17 window hangs over its top-left corner.
-        let (width, height, side) = (40usize, 30usize, 17usize);
-        let pixels: Vec<u8> = (0..width * height * 3)
-            .map(|_| rng.below(256) as u8)
-            .collect();
-        let window = Window {
-            pixels: &pixels,
-            width,
-            height,
-            x0: -3,
-            y0: -5,
-            side,
-        };
-        let chw: Vec<f32> = (0..3 * side * side)
-            .map(|i| window.at(i / (side * side), i % side, i / side % side) as f32 * (1.0 / 255.0))
+        // A 17x17 window over the top-left corner of a 40x30 image.
+        let image = TestImage::random(&mut rng);
+        let window = image.window();
+        let side = window.side;
+        let chw: Vec<f32> = image
+            .planes()
+            .iter()
+            .map(|&v| v as f32 * (1.0 / 255.0))
             .collect();
         let w: Vec<f32> = (0..layer.weight_len())
             .map(|_| rng.next_f32() - 0.5)

@@ -87,6 +87,61 @@ pub(crate) fn valid_range(start: isize, k: usize, lo: isize, hi: isize) -> (usiz
     (a, b)
 }
 
+/// The shared fixture of the convolution tests (f32 and q8): a random image with a window
+/// that hangs over its top-left corner.
+#[cfg(test)]
+pub(crate) mod fixture {
+    extern crate std;
+    use super::Window;
+    use crate::rng::Rng;
+    use std::vec::Vec;
+
+    /// A 40x30 RGB image of random bytes.
+    pub(crate) struct TestImage {
+        pixels: Vec<u8>,
+    }
+
+    impl TestImage {
+        /// The image's bytes drawn from `rng`, one `below(256)` each, row-major.
+        pub(crate) fn random(rng: &mut Rng) -> TestImage {
+            let pixels = (0..40 * 30 * 3).map(|_| rng.below(256) as u8).collect();
+            TestImage { pixels }
+        }
+
+        /// Its 17x17 window from image pixel (-3, -5).
+        pub(crate) fn window(&self) -> Window<'_> {
+            Window {
+                pixels: &self.pixels,
+                width: 40,
+                height: 30,
+                x0: -3,
+                y0: -5,
+                side: 17,
+            }
+        }
+
+        /// The window as `[3, 17, 17]` planes, by the textbook bounds test (not `Window::at`).
+        pub(crate) fn planes(&self) -> Vec<u8> {
+            let w = self.window();
+            let side = w.side;
+            let mut chw = std::vec![0u8; 3 * side * side];
+            for c in 0..3 {
+                for y in 0..side {
+                    for x in 0..side {
+                        let (ix, iy) = (x as i32 + w.x0, y as i32 + w.y0);
+                        if ix >= 0 && iy >= 0 && (ix as usize) < w.width && (iy as usize) < w.height
+                        {
+                            chw[(c * side + y) * side + x] =
+                                w.pixels[(iy as usize * w.width + ix as usize) * 3 + c];
+                        }
+                    }
+                }
+            }
+            chw
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

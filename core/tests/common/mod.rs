@@ -5,6 +5,10 @@
 
 pub mod q8;
 
+// The float reference's convolution and matrix-vector product are the quantizer's (one float
+// convolution in the house; an implementation apart from the core's kernels).
+use q8::quantize::{conv, matvec};
+
 use cawm_core::env::{OBS_LEN, Observation, SCENE_LEN, hwc_to_chw_f32};
 use cawm_core::model::{
     ContextEncoderArch, ConvLayer, ConvStack, EncoderArch, ModelArch, ResNetArch, START_TOKEN,
@@ -375,53 +379,6 @@ impl<'a> Reference<'a> {
         self.prev = argmax(&logits);
         logits
     }
-}
-
-/// The textbook convolution of CHW planes `x` (side `side`) with zero padding, plus bias, no
-/// activation: for each output channel and weight tap, the whole output plane (a loop order
-/// that keeps a ResNet-18 reference at about a second in a debug build).
-pub fn conv(l: &ConvLayer, x: &[f32], side: usize, w: &[f32], b: &[f32]) -> Vec<f32> {
-    let os = l.out_size(side);
-    let mut y = vec![0.0f32; l.out_channels * os * os];
-    for o in 0..l.out_channels {
-        let plane = &mut y[o * os * os..(o + 1) * os * os];
-        plane.fill(b[o]);
-        for ci in 0..l.in_channels {
-            let input = &x[ci * side * side..(ci + 1) * side * side];
-            for ky in 0..l.kernel {
-                for kx in 0..l.kernel {
-                    let wv = w[((o * l.in_channels + ci) * l.kernel + ky) * l.kernel + kx];
-                    for oy in 0..os {
-                        let iy = (oy * l.stride + ky) as isize - l.padding as isize;
-                        if iy < 0 || iy as usize >= side {
-                            continue;
-                        }
-                        let row = &input[iy as usize * side..(iy as usize + 1) * side];
-                        for ox in 0..os {
-                            let ix = (ox * l.stride + kx) as isize - l.padding as isize;
-                            if ix >= 0 && (ix as usize) < side {
-                                plane[oy * os + ox] += wv * row[ix as usize];
-                            }
-                        }
-                    }
-                }
-            }
-        }
-    }
-    y
-}
-
-fn matvec(w: &[f32], b: &[f32], x: &[f32], rows: usize) -> Vec<f32> {
-    (0..rows)
-        .map(|r| {
-            w[r * x.len()..(r + 1) * x.len()]
-                .iter()
-                .zip(x)
-                .map(|(a, b)| a * b)
-                .sum::<f32>()
-                + b[r]
-        })
-        .collect()
 }
 
 pub fn argmax(v: &[f32]) -> usize {

@@ -429,6 +429,7 @@ impl Lanes {
 mod tests {
     extern crate std;
     use super::*;
+    use crate::nn::input::fixture::TestImage;
     use crate::rng::Rng;
     use std::vec;
     use std::vec::Vec;
@@ -536,21 +537,10 @@ mod tests {
             stride: 2,
             padding: 1,
         };
-        let (width, height, side) = (40usize, 30usize, 17usize);
-        let pixels: Vec<u8> = (0..width * height * 3)
-            .map(|_| rng.below(256) as u8)
-            .collect();
-        let window = Window {
-            pixels: &pixels,
-            width,
-            height,
-            x0: -3,
-            y0: -5,
-            side,
-        };
-        let chw: Vec<u8> = (0..3 * side * side)
-            .map(|i| window.at(i / (side * side), i % side, i / side % side))
-            .collect();
+        let image = TestImage::random(&mut rng);
+        let window = image.window();
+        let side = window.side;
+        let chw = image.planes();
         let w: Vec<i8> = (0..layer.weight_len())
             .map(|_| (rng.below(255) as i32 - 127) as i8)
             .collect();
