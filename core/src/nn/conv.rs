@@ -87,26 +87,8 @@ fn fill_patches(
                     }
                     continue;
                 }
-                for c in 0..layer.in_channels {
-                    for ky in 0..k {
-                        let dst = &mut patch[(c * k + ky) * k..(c * k + ky + 1) * k];
-                        if ky < ya || ky >= yb || xa == xb {
-                            dst.fill(0.0);
-                            continue;
-                        }
-                        let y = (wy0 + iy0 + ky as isize) as usize;
-                        let x = (wx0 + ix0 + xa as isize) as usize;
-                        let first = (y * width + x) * 3 + c;
-                        dst[..xa].fill(0.0);
-                        for (d, px) in dst[xa..xb]
-                            .iter_mut()
-                            .zip(pixels[first..].iter().step_by(3))
-                        {
-                            *d = *px as f32 * (1.0 / 255.0);
-                        }
-                        dst[xb..].fill(0.0);
-                    }
-                }
+                let scale = |v: u8| v as f32 * (1.0 / 255.0);
+                window.fill_patch(patch, layer.in_channels, (ix0, iy0), k, scale);
             }
         }
     }

@@ -42,6 +42,43 @@ impl Window<'_> {
         )
     }
 
+    /// The `[channels, k, k]` patch whose top-left tap is window pixel `(ix0, iy0)` into
+    /// `patch`, each byte through `f` (f32: scaled by 1/255; q8: as it is), `T::default()` at
+    /// the taps outside the window or the image. The general case of both kinds' patch
+    /// gathering (their fast paths read interior patches without the bounds).
+    #[inline(always)]
+    pub(crate) fn fill_patch<T: Copy + Default>(
+        &self,
+        patch: &mut [T],
+        channels: usize,
+        (ix0, iy0): (isize, isize),
+        k: usize,
+        f: impl Fn(u8) -> T,
+    ) {
+        let ((xa, xb), (ya, yb)) = self.taps(ix0, iy0, k);
+        let (wx0, wy0) = (self.x0 as isize, self.y0 as isize);
+        for c in 0..channels {
+            for ky in 0..k {
+                let dst = &mut patch[(c * k + ky) * k..(c * k + ky + 1) * k];
+                if ky < ya || ky >= yb || xa == xb {
+                    dst.fill(T::default());
+                    continue;
+                }
+                let y = (wy0 + iy0 + ky as isize) as usize;
+                let x = (wx0 + ix0 + xa as isize) as usize;
+                let first = (y * self.width + x) * 3 + c;
+                dst[..xa].fill(T::default());
+                for (d, px) in dst[xa..xb]
+                    .iter_mut()
+                    .zip(self.pixels[first..].iter().step_by(3))
+                {
+                    *d = f(*px);
+                }
+                dst[xb..].fill(T::default());
+            }
+        }
+    }
+
     /// The byte of channel `c` at window pixel `(x, y)` (0 outside the image).
     #[inline]
     pub(crate) fn at(&self, c: usize, x: usize, y: usize) -> u8 {

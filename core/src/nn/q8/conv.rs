@@ -138,29 +138,7 @@ fn fill_patches(layer: &ConvLayer, input: &Input<'_>, os: usize, p0: usize, patc
                 }
             }
             Input::Hwc(window) => {
-                let ((xa, xb), (ya, yb)) = window.taps(ix0, iy0, k);
-                let (pixels, width) = (window.pixels, window.width);
-                let (wx0, wy0) = (window.x0 as isize, window.y0 as isize);
-                for c in 0..layer.in_channels {
-                    for ky in 0..k {
-                        let dst = &mut patch[(c * k + ky) * k..(c * k + ky + 1) * k];
-                        if ky < ya || ky >= yb || xa == xb {
-                            dst.fill(0);
-                            continue;
-                        }
-                        let y = (wy0 + iy0 + ky as isize) as usize;
-                        let x = (wx0 + ix0 + xa as isize) as usize;
-                        let first = (y * width + x) * 3 + c;
-                        dst[..xa].fill(0);
-                        for (d, px) in dst[xa..xb]
-                            .iter_mut()
-                            .zip(pixels[first..].iter().step_by(3))
-                        {
-                            *d = *px;
-                        }
-                        dst[xb..].fill(0);
-                    }
-                }
+                window.fill_patch(patch, layer.in_channels, (ix0, iy0), k, |v| v);
             }
         }
     }
