@@ -129,12 +129,16 @@ def main():
     args = p.parse_args()
     print(f"CPU: {cpu_name()}; Python {platform.python_version()}; numpy {np.__version__}")
     check_numpy_rules()
-    print(f"{'envs':>5} {'VectorEnv':>12} {'SyncVectorEnv':>14} {'numpy':>12} {'vs Sync':>8} {'vs numpy':>9}")
+    print(f"{'envs':>5} {'threads':>7} {'VectorEnv':>12} {'1 thread':>12} {'SyncVectorEnv':>14} {'numpy':>12} "
+          f"{'vs 1 thr':>8} {'vs Sync':>8} {'vs numpy':>9}")
     for n in (1, 16, 64):
         actions = np.random.default_rng(0).integers(0, 81, (256, n))
-        vec = multifoe.VectorEnv(n)
+        vec = multifoe.VectorEnv(n)  # threads left to the env (one per core, >= 16 envs each)
         vec.reset(seed=0)
         native = rate(vec.step, actions, args.seconds)
+        one = multifoe.VectorEnv(n, threads=1)
+        one.reset(seed=0)
+        single = rate(one.step, actions, args.seconds)
         sync = SyncVectorEnv([lambda: multifoe.MultiFoEEnv() for _ in range(n)],
                              autoreset_mode=AutoresetMode.NEXT_STEP, copy=False)
         sync.reset(seed=0)
@@ -142,7 +146,8 @@ def main():
         ref = NumpyMultiFoE(n)
         ref.reset()
         nump = rate(ref.step, actions, args.seconds)
-        print(f"{n:>5} {native:>12,.0f} {synced:>14,.0f} {nump:>12,.0f} {native / synced:>7.1f}x {native / nump:>8.1f}x")
+        print(f"{n:>5} {vec.threads:>7} {native:>12,.0f} {single:>12,.0f} {synced:>14,.0f} {nump:>12,.0f} "
+              f"{native / single:>7.2f}x {native / synced:>7.1f}x {native / nump:>8.1f}x")
     print("env steps/s (one step of one env = 1), observations written every step, best of 3 windows")
 
 

@@ -35,6 +35,11 @@ class VectorEnv(GymVectorEnv):
       waits (``infos["active"]`` False, reward 0, no flags, observation unchanged) until every
       episode of the round has ended; the step after that starts the next round everywhere.
 
+    ``threads`` steps independent sub-environments on that many threads (the GIL released;
+    ``None``: one per core, at least 16 sub-environments each; ``1``: the calling thread). Every
+    sub-environment is stepped exactly as on one thread, so the numbers do not depend on it. The
+    rounds mode always runs on the calling thread.
+
     ``infos`` holds arrays (with Gymnasium's ``_key`` masks): ``task``, ``cell`` ``(num_envs, 2)``,
     ``step`` and ``active``. The returned observation array is the same buffer on every call:
     copy it to keep it past the next ``step`` (or pass ``copy=True``).
@@ -49,12 +54,14 @@ class VectorEnv(GymVectorEnv):
         envs_per_task: int | None = None,
         manifest: str | os.PathLike | None = None,
         copy: bool = False,
+        threads: int | None = None,
     ):
         self.tasks = load_tasks(manifest)
-        self._env = _native.VectorEnv(self.tasks, int(num_envs), task, envs_per_task)
+        self._env = _native.VectorEnv(self.tasks, int(num_envs), task, envs_per_task, threads)
         self.num_envs = int(num_envs)
         self.task = task
         self.envs_per_task = envs_per_task
+        self.threads = self._env.threads
         self.copy = copy
         self._seeded = False
         self.single_observation_space = spaces.Box(0, 255, OBS_SHAPE, np.uint8)

@@ -23,6 +23,7 @@ use numpy::{
     PyArray1, PyArray2, PyArray4, PyArrayMethods, PyReadonlyArray1, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
+use rayon::prelude::*;
 
 use crate::error::{type_error, value_error};
 use crate::slot::{self, Slot};
@@ -73,11 +74,60 @@ pub struct VectorEnv {
     reset_done: bool,
     obs: Py<PyArray4<u8>>,
     reports: Vec<Report>,
+    /// Independent slots per thread task.
+    block: usize,
+    /// The threads that step independent slots; `None`: the calling thread.
+    pool: Option<rayon::ThreadPool>,
 }
 
 fn as_obs(chunk: &mut [u8]) -> &mut Observation {
     // chunks_exact_mut(OBS_LEN) yields exactly OBS_LEN bytes.
     chunk.try_into().expect("chunk of OBS_LEN bytes")
+}
+
+/// The fewest independent slots per thread when `threads` is left to the env: below it a
+/// thread's dispatch costs more than the slots' steps.
+pub const MIN_BLOCK: usize = 16;
+
+/// One block of independent slots and their parts of the buffers.
+type Block<'a> = (
+    (
+        ((&'a mut [Slot], &'a mut [u8]), &'a mut [Report]),
+        &'a mut [bool],
+    ),
+    &'a [i64],
+);
+
+/// Step one independent slot (or start its next episode if its last one ended), writing its
+/// observation and report. The actions were checked before any slot moved.
+fn step_slot(
+    set: &TaskSet,
+    active: &[TaskId],
+    s: &mut Slot,
+    o: &mut [u8],
+    r: &mut Report,
+    ended: &mut bool,
+    action: i64,
+) -> Result<(), String> {
+    if *ended {
+        s.reset(set, active, None, as_obs(o))
+            .map_err(|e| e.to_string())?;
+        *ended = false;
+        *r = Report::default();
+    } else {
+        let st = s.step(set, slot::action(action)?, as_obs(o))?;
+        *ended = st.terminated || st.truncated;
+        r.reward = f64::from(st.reward);
+        r.terminated = st.terminated;
+        r.truncated = st.truncated;
+    }
+    r.active = true;
+    r.task = s.task();
+    if let Some(e) = s.episode() {
+        r.cell = (e.cell().col(), e.cell().row());
+        r.step = e.steps();
+    }
+    Ok(())
 }
 
 impl VectorEnv {
@@ -96,28 +146,43 @@ impl VectorEnv {
                         slot::action(a).map_err(|e| format!("env {i}: {e}"))?;
                     }
                 }
-                for (i, o) in obs.chunks_exact_mut(OBS_LEN).enumerate() {
-                    let s = &mut slots[i];
-                    let r = &mut self.reports[i];
-                    if self.ended[i] {
-                        s.reset(set, active_tasks, None, as_obs(o))
-                            .map_err(|e| e.to_string())?;
-                        self.ended[i] = false;
-                        *r = Report::default();
-                    } else {
-                        let a = slot::action(actions[i])?;
-                        let st = s.step(set, a, as_obs(o))?;
-                        self.ended[i] = st.terminated || st.truncated;
-                        r.reward = f64::from(st.reward);
-                        r.terminated = st.terminated;
-                        r.truncated = st.truncated;
+                // Slots are independent, so splitting them across threads changes no number:
+                // each thread steps contiguous blocks of `block` slots, as one thread would.
+                let (block, ended, reports) = (self.block, &mut self.ended, &mut self.reports);
+                let step_block = |b: usize, blk: Block<'_>| -> Result<(), String> {
+                    let ((((slots, obs), reports), ended), actions) = blk;
+                    for (j, ((((s, o), r), e), &a)) in slots
+                        .iter_mut()
+                        .zip(obs.chunks_exact_mut(OBS_LEN))
+                        .zip(reports.iter_mut())
+                        .zip(ended.iter_mut())
+                        .zip(actions)
+                        .enumerate()
+                    {
+                        step_slot(set, active_tasks, s, o, r, e, a)
+                            .map_err(|m| format!("env {}: {m}", b * block + j))?;
                     }
-                    r.active = true;
-                    r.task = s.task();
-                    if let Some(e) = s.episode() {
-                        r.cell = (e.cell().col(), e.cell().row());
-                        r.step = e.steps();
-                    }
+                    Ok(())
+                };
+                match &self.pool {
+                    Some(pool) if slots.len() > block => pool.install(|| {
+                        slots
+                            .par_chunks_mut(block)
+                            .zip(obs.par_chunks_mut(block * OBS_LEN))
+                            .zip(reports.par_chunks_mut(block))
+                            .zip(ended.par_chunks_mut(block))
+                            .zip(actions.par_chunks(block))
+                            .enumerate()
+                            .try_for_each(|(b, blk)| step_block(b, blk))
+                    })?,
+                    _ => slots
+                        .chunks_mut(block)
+                        .zip(obs.chunks_mut(block * OBS_LEN))
+                        .zip(reports.chunks_mut(block))
+                        .zip(ended.chunks_mut(block))
+                        .zip(actions.chunks(block))
+                        .enumerate()
+                        .try_for_each(|(b, blk)| step_block(b, blk))?,
                 }
             }
             Mode::Rounds { env, out, .. } => {
@@ -181,15 +246,18 @@ type StepResult<'py> = (
 #[pymethods]
 impl VectorEnv {
     /// `num_envs` slots over `tasks`; `task` fixes every episode's task; `envs_per_task`
-    /// selects the rounds mode (groups of that many slots share a task).
+    /// selects the rounds mode (groups of that many slots share a task); `threads` steps
+    /// independent slots on that many threads (`None`: one per core, at least
+    /// [`MIN_BLOCK`] slots each; 1: the calling thread).
     #[new]
-    #[pyo3(signature = (tasks, num_envs, task=None, envs_per_task=None))]
+    #[pyo3(signature = (tasks, num_envs, task=None, envs_per_task=None, threads=None))]
     fn new(
         py: Python<'_>,
         tasks: &Tasks,
         num_envs: usize,
         task: Option<i64>,
         envs_per_task: Option<usize>,
+        threads: Option<usize>,
     ) -> PyResult<VectorEnv> {
         let set = tasks.set.clone();
         let active = match task {
@@ -215,8 +283,28 @@ impl VectorEnv {
                 }
             }
         };
+        let threads = match threads {
+            Some(0) => return Err(value_error("threads must be at least 1")),
+            Some(t) => t.min(num_envs),
+            None => {
+                let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+                cores.min(num_envs / MIN_BLOCK).max(1)
+            }
+        };
+        let pool = if threads > 1 && envs_per_task.is_none() {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("multifoe-vector-{i}"))
+                .build()
+                .map_err(|e| value_error(format!("cannot start {threads} threads: {e}")))?;
+            Some(pool)
+        } else {
+            None
+        };
         let obs = PyArray4::<u8>::zeros(py, [num_envs, OBS_SIZE, OBS_SIZE, OBS_CHANNELS], false);
         Ok(VectorEnv {
+            block: num_envs.div_ceil(threads),
+            pool,
             set,
             active,
             mode,
@@ -306,6 +394,12 @@ impl VectorEnv {
             )));
         }
         self.step_with(py, actions.as_slice().map_err(type_error)?)
+    }
+
+    /// Threads that step the slots (1: the calling thread).
+    #[getter(threads)]
+    fn get_threads(&self) -> usize {
+        self.pool.as_ref().map_or(1, |p| p.current_num_threads())
     }
 
     /// Number of slots.

@@ -56,6 +56,33 @@ def test_native_vector_equals_gymnasium_sync_vector_env():
             assert np.array_equal(x, y)
 
 
+def test_threads_change_no_number():
+    # 13 envs: blocks of 7 + 6 on 2 threads, 5 + 5 + 3 on 3; every step equal to one thread.
+    n, seed, steps = 13, 5, 150
+    envs = [multifoe.VectorEnv(n, copy=True, threads=t) for t in (1, 2, 3)]
+    assert [e.threads for e in envs] == [1, 2, 3]
+    outs = [e.reset(seed=seed) for e in envs]
+    for o in outs[1:]:
+        assert np.array_equal(o[0], outs[0][0])
+    ends = 0
+    for act in actions_for(np.random.default_rng(2), n, steps):
+        outs = [e.step(act) for e in envs]
+        ends += int(outs[0][2].sum() + outs[0][3].sum())
+        for o in outs[1:]:
+            for x, y in zip(o[:4], outs[0][:4]):
+                assert np.array_equal(x, y)
+            for k in ("task", "cell", "step", "active"):
+                assert np.array_equal(o[4][k], outs[0][4][k])
+    assert ends > n, "the run crossed autoresets"
+    # A bad action in the second thread's block is refused with its env's index.
+    act = np.full(n, 40)
+    act[11] = 81
+    with pytest.raises(ValueError, match=r"env 11: action index 81"):
+        envs[1].step(act)
+    with pytest.raises(ValueError, match="threads must be at least 1"):
+        multifoe.VectorEnv(4, threads=0)
+
+
 def test_rounds_share_tasks_in_groups_and_wait_for_the_round():
     n, k = 8, 4
     vec = multifoe.VectorEnv(n, envs_per_task=k, copy=True)
