@@ -56,6 +56,35 @@ impl Grid {
         }
     }
 
+    /// This grid joined with the one `dir` already holds, so that running part of a grid (fewer
+    /// seeds, some of its variants) never shrinks what the folder describes: when both agree
+    /// on everything but variants and seeds, the folder's variants in its order then this
+    /// grid's new ones, and the larger seed count; otherwise (another grid) this one.
+    pub fn joined_with(self, held: Option<Grid>) -> Grid {
+        let Some(held) = held else {
+            return self;
+        };
+        let same_runs = held.preset == self.preset
+            && held.episodes == self.episodes
+            && held.tasks == self.tasks
+            && held.set == self.set
+            && held.device == self.device;
+        if !same_runs {
+            return self;
+        }
+        let mut variants = held.variants;
+        for v in self.variants {
+            if !variants.contains(&v) {
+                variants.push(v);
+            }
+        }
+        Grid {
+            variants,
+            seeds: held.seeds.max(self.seeds),
+            ..self
+        }
+    }
+
     /// Write `dir/grid.toml` (atomically).
     pub fn write(&self, dir: &Path) -> Result<(), ReplicateError> {
         let text = format!(
@@ -148,5 +177,32 @@ mod tests {
         std::fs::write(d.path().join(GRID_FILE), "seeds = \"two\"\n").unwrap();
         let err = Grid::read(d.path()).unwrap_err().to_string();
         assert!(err.contains("grid.toml"), "{err}");
+    }
+
+    #[test]
+    fn part_of_a_grid_joins_the_folder_s_grid_and_another_grid_replaces_it() {
+        let held = Grid {
+            preset: "small".into(),
+            variants: vec!["cawm".into(), "byol".into(), "oracle".into()],
+            seeds: 6,
+            episodes: 4000,
+            tasks: vec![],
+            set: vec!["eval_every_episodes=200".into()],
+            device: None,
+        };
+        let part = Grid {
+            variants: vec!["byol".into(), "noise".into()],
+            seeds: 2,
+            ..held.clone()
+        };
+        let joined = part.clone().joined_with(Some(held.clone()));
+        assert_eq!(joined.variants, ["cawm", "byol", "oracle", "noise"]);
+        assert_eq!(joined.seeds, 6);
+        assert_eq!(part.clone().joined_with(None), part);
+        let other = Grid {
+            episodes: 1000,
+            ..part.clone()
+        };
+        assert_eq!(other.clone().joined_with(Some(held)), other);
     }
 }

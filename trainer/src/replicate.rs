@@ -16,7 +16,9 @@
 //! `grid.toml` in the folder describes the grid (variants, seeds, episodes, tasks, preset,
 //! overrides, device) for `--summarize DIR`, which collects a grid however it ran: here, or as
 //! the Slurm job array that `--emit slurm` writes ([`crate::slurm`]; the same run folders and
-//! the same `train` command lines).
+//! the same `train` command lines). Running part of a grid (fewer seeds, some variants) into
+//! its folder joins `grid.toml` rather than shrinking it ([`crate::grid::Grid::joined_with`]);
+//! the summary a run writes covers the runs it was asked for, `--summarize DIR` the whole grid.
 //!
 //! Sample efficiency. Final success hides how fast a variant learns, so every finished run also
 //! gets the area under its evaluation success curve, [`success_auc`]: the unweighted mean of its
@@ -612,7 +614,10 @@ pub fn run(args: &ReplicateArgs, log: &mut dyn Write) -> Result<Vec<RunOutcome>,
         return Ok(Vec::new());
     }
     if !args.summary_only {
-        crate::grid::Grid::of(args).write(&args.out)?;
+        let held = crate::grid::Grid::read(&args.out)?;
+        crate::grid::Grid::of(args)
+            .joined_with(held)
+            .write(&args.out)?;
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = args.jobs.unwrap_or(cores).max(1);

@@ -141,7 +141,7 @@ pub fn emit(
     let path = out.join(SCRIPT_FILE);
     write_atomic(&path, text.as_bytes())?;
     make_executable(&path)?;
-    Grid::of(&abs).write(&out)?;
+    Grid::of(&abs).joined_with(Grid::read(&out)?).write(&out)?;
     let _ = writeln!(
         log,
         "replicate: wrote {} ({} array tasks, {finished} of them finished already); submit it with\n  sbatch {}\nand collect the grid with\n  cawm-train replicate --summarize {}",
