@@ -23,7 +23,6 @@ import argparse
 import importlib
 import json
 import os
-import platform
 import re
 import statistics
 import subprocess
@@ -31,6 +30,9 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cpuinfo import cpu_model  # noqa: E402  (scripts/cpuinfo.py)
 
 ROOT = Path(__file__).resolve().parent.parent
 OBS_SIZE = 84
@@ -52,16 +54,6 @@ def ensure_packages():
     if missing:
         print(f"pip install {' '.join(missing)}", file=sys.stderr)
         subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", *missing], check=True)
-
-
-def cpu_model():
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def cargo(args, env=None):

@@ -25,8 +25,8 @@ Only torch and numpy are needed (`pip install torch numpy`).
 
 import argparse
 import json
-import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -34,6 +34,9 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cpuinfo import cpu_model  # noqa: E402  (scripts/cpuinfo.py)
 
 # --- The architecture: `ModelArch::new(Preset::Small, Variant::Byol)` (core/src/model/arch.rs) ---
 OBS_CHANNELS, OBS_SIZE = 3, 84  # core/src/env: OBS_CHANNELS, OBS_SIZE
@@ -399,16 +402,6 @@ def arch_num_params():
     n += gates * ACTION_EMBED_DIM + gates * HIDDEN + gates  # wm.open_loop
     n += PREDICTOR_HIDDEN * HIDDEN + PREDICTOR_HIDDEN + FEATURE_DIM * PREDICTOR_HIDDEN + FEATURE_DIM
     return n, 2 * ACTION_SIDE * HIDDEN
-
-
-def cpu_model():
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def main():
