@@ -6,9 +6,11 @@
 # library (no binutils needed; `llvm-size -A` on the same file gives the same numbers).
 set -euo pipefail
 cd "$(dirname "$0")"
+# Where cargo put the images: CARGO_TARGET_DIR when set (relative to this folder, as cargo reads it).
+target="${CARGO_TARGET_DIR:-target}"
 for bin in cawm-embedded-gaze cawm-embedded-context; do
 echo "$bin:"
-python3 - "target/thumbv7em-none-eabihf/release/$bin" <<'PY'
+python3 - "$target/thumbv7em-none-eabihf/release/$bin" <<'PY'
 import struct, sys
 data = open(sys.argv[1], 'rb').read()
 assert data[:4] == b'\x7fELF' and data[4] == 1, 'a 32-bit ELF'
