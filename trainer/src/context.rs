@@ -337,13 +337,36 @@ impl ContextLearner {
 
     /// Before RL (`cawm`): load `context_weights` if given, then `dino_pretrain_steps` DINO steps
     /// on groups of random grid crops of one random training scene each (label-free: a group is
-    /// one scene, as a round's group is). Writes what it did to `log`.
+    /// one scene, as a round's group is). Writes what it did to `log`. `train` runs the same
+    /// parts itself, with checkpoints between blocks of pretraining steps.
     pub fn prepare(
         &mut self,
         tasks: &[Task<'_>],
         active: &[TaskId],
         cfg: &TrainConfig,
         device: &Device,
+        log: &mut dyn std::io::Write,
+    ) -> Result<(), String> {
+        self.load_context_weights(cfg, log)?;
+        let last = self.pretrain(cfg.dino_pretrain_steps as u64, tasks, active, cfg, device);
+        self.finish_pretraining(cfg, last, log);
+        Ok(())
+    }
+
+    /// DINO steps taken so far (`0` without DINO): before the first update, the pretraining
+    /// steps done, which a checkpoint taken during pretraining holds.
+    pub fn dino_steps(&self) -> u64 {
+        match self {
+            ContextLearner::Dino(d) => d.steps,
+            _ => 0,
+        }
+    }
+
+    /// Load `context_weights` if given (`cawm`): the pretrained backbone (frozen) or a whole
+    /// context encoder. Writes what it did to `log`.
+    pub fn load_context_weights(
+        &mut self,
+        cfg: &TrainConfig,
         log: &mut dyn std::io::Write,
     ) -> Result<(), String> {
         let ContextLearner::Dino(d) = self else {
@@ -373,22 +396,50 @@ impl ContextLearner {
             d.init = format!("weights {}", cfg.context_weights);
             let _ = writeln!(log, "context encoder: loaded {}", cfg.context_weights);
         }
+        Ok(())
+    }
+
+    /// `steps` DINO pretraining steps (`cawm`; nothing otherwise); returns the last loss.
+    pub fn pretrain(
+        &mut self,
+        steps: u64,
+        tasks: &[Task<'_>],
+        active: &[TaskId],
+        cfg: &TrainConfig,
+        device: &Device,
+    ) -> f64 {
+        let ContextLearner::Dino(d) = self else {
+            return 0.0;
+        };
+        let mut last = 0.0;
+        for _ in 0..steps {
+            let groups: Vec<Vec<Glimpse>> = (0..cfg.dino_batch_groups)
+                .map(|_| {
+                    let t = active[d.rng.below(active.len() as u32) as usize];
+                    (0..cfg.envs_per_task)
+                        .map(|_| {
+                            let c = d.rng.below(NUM_CELLS as u32) as usize;
+                            (t, Cell::from_index(c).unwrap_or_default())
+                        })
+                        .collect()
+                })
+                .collect();
+            last = d.step(&groups, tasks, cfg, device);
+        }
+        last
+    }
+
+    /// After the last pretraining step: record it in the encoder's history and in `log`.
+    pub fn finish_pretraining(
+        &mut self,
+        cfg: &TrainConfig,
+        last: f64,
+        log: &mut dyn std::io::Write,
+    ) {
+        let ContextLearner::Dino(d) = self else {
+            return;
+        };
         if cfg.dino_pretrain_steps > 0 {
-            let mut last = 0.0;
-            for _ in 0..cfg.dino_pretrain_steps {
-                let groups: Vec<Vec<Glimpse>> = (0..cfg.dino_batch_groups)
-                    .map(|_| {
-                        let t = active[d.rng.below(active.len() as u32) as usize];
-                        (0..cfg.envs_per_task)
-                            .map(|_| {
-                                let c = d.rng.below(NUM_CELLS as u32) as usize;
-                                (t, Cell::from_index(c).unwrap_or_default())
-                            })
-                            .collect()
-                    })
-                    .collect();
-                last = d.step(&groups, tasks, cfg, device);
-            }
             d.init = format!(
                 "{}, DINO-pretrained {} steps",
                 d.init, cfg.dino_pretrain_steps
@@ -399,7 +450,6 @@ impl ContextLearner {
                 cfg.dino_pretrain_steps
             );
         }
-        Ok(())
     }
 
     /// How the context encoder started, for `final_eval.json` (`None` without one).

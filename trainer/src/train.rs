@@ -133,6 +133,9 @@ pub struct TrainOptions {
     /// Stop (as if killed) after the first update that reaches this many training episodes,
     /// without a final checkpoint or evaluation: for testing resume. `None`: run to the end.
     pub stop_after_episodes: Option<u64>,
+    /// Stop (as if killed) after the DINO pretraining checkpoint that reaches this many
+    /// pretraining steps: for testing resume. `None`: run to the end.
+    pub stop_after_dino_steps: Option<u64>,
     /// Draw a progress bar on stderr.
     pub progress: bool,
     /// On resume: where the run's task manifest is now (the scenes moved), instead of the path
@@ -427,12 +430,41 @@ fn train_in(
         }
     }
     if p.updates == 0 {
-        // Context weights and DINO pretraining, before RL (cawm only; part of the first
-        // checkpoint, so a resumed run does not repeat them).
-        learner
-            .context
-            .prepare(&tasks, &active, cfg, &device, log)
-            .map_err(TrainError::Usage)?;
+        // Context weights and DINO pretraining, before RL (cawm only). Pretraining can take an
+        // hour: it is checkpointed (at episode 0) every tenth of it, and a resumed run goes on
+        // from the DINO steps its checkpoint holds.
+        let total = cfg.dino_pretrain_steps as u64;
+        let mut at = learner.context.dino_steps();
+        if at == 0 {
+            learner
+                .context
+                .load_context_weights(cfg, log)
+                .map_err(TrainError::Usage)?;
+        }
+        if at < total {
+            let every = (total / 10).max(1);
+            let bar = progress_bar(opts.progress, total, at, "DINO pretraining steps");
+            let mut last = 0.0;
+            while at < total {
+                let n = (every - at % every).min(total - at);
+                last = learner.context.pretrain(n, &tasks, &active, cfg, &device);
+                at += n;
+                bar.set_position(at);
+                if at < total {
+                    if let Some(tensor) = learner.first_non_finite() {
+                        return Err(diverged(run, format!("tensor {tensor}"), 0));
+                    }
+                    let payload = save_payload(&learner, &p)?;
+                    run.save_checkpoint(0, &payload, cfg.keep_checkpoints)?;
+                    if opts.stop_after_dino_steps.is_some_and(|s| at >= s) {
+                        bar.abandon();
+                        return Ok(None);
+                    }
+                }
+            }
+            bar.finish_and_clear();
+            learner.context.finish_pretraining(cfg, last, log);
+        }
     }
     let mut normalizer = IntrinsicRewardNormalizer::new(cfg.reward_norm_ema.min(0.999_999), 1e-8);
     normalizer.mean = p.normalizer[0];
@@ -449,7 +481,7 @@ fn train_in(
     let mut action_rng = Rng::from_state(p.action_rng);
     let mut shuffle_rng = Rng::from_state(p.shuffle_rng);
 
-    let bar = progress_bar(opts.progress, cfg.total_episodes, p.episodes);
+    let bar = progress_bar(opts.progress, cfg.total_episodes, p.episodes, "episodes");
     let coefs = cfg.ppo_coefs();
 
     // --- the loop: one PPO update per iteration ----------------------------------------------
@@ -1167,15 +1199,15 @@ fn diverged(run: &RunDir, what: String, episodes: u64) -> TrainError {
     }
 }
 
-fn progress_bar(show: bool, total: u64, at: u64) -> indicatif::ProgressBar {
+fn progress_bar(show: bool, total: u64, at: u64, unit: &str) -> indicatif::ProgressBar {
     if !show {
         return indicatif::ProgressBar::hidden();
     }
     let bar = indicatif::ProgressBar::new(total);
     bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} episodes, ETA {eta} {msg}",
-        )
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{elapsed_precise}} [{{bar:30}}] {{pos}}/{{len}} {unit}, ETA {{eta}} {{msg}}"
+        ))
         .expect("a valid template")
         .progress_chars("=> "),
     );
@@ -1499,6 +1531,7 @@ pub fn run(args: &TrainArgs, out: &mut dyn Write, log: &mut dyn Write) -> Result
         out: args.out.clone(),
         resume: args.resume,
         stop_after_episodes: args.stop_after,
+        stop_after_dino_steps: None,
         progress: !args.quiet,
         manifest: args.manifest.clone().filter(|_| args.resume),
     };
@@ -1545,6 +1578,7 @@ mod tests {
             out,
             resume: false,
             stop_after_episodes: None,
+            stop_after_dino_steps: None,
             progress: false,
             manifest: None,
         }
@@ -1659,6 +1693,41 @@ mod tests {
         part.resume = true;
         train(&part, &mut sink).unwrap().unwrap();
         assert_eq!(final_json(&part.out), final_json(&whole.out));
+        // ... and interrupted during its pretraining (checkpointed every step of 2 here), resumed.
+        let mut early = short("cawm-early", Variant::Cawm);
+        early.config.dino_pretrain_steps = 2;
+        early.stop_after_dino_steps = Some(1);
+        assert!(train(&early, &mut sink).unwrap().is_none());
+        assert!(
+            early.out.join("checkpoints/ckpt-00000000.bin").is_file(),
+            "a checkpoint at episode 0 holds the pretraining so far"
+        );
+        early.stop_after_dino_steps = None;
+        early.resume = true;
+        sink.clear();
+        train(&early, &mut sink).unwrap().unwrap();
+        let said = String::from_utf8_lossy(&sink);
+        assert!(said.contains("ckpt-00000000.bin (0 episodes)"), "{said}");
+        assert_eq!(final_json(&early.out), final_json(&whole.out));
+        // The metrics (DINO loss and context quality included) match but for the timings.
+        let untimed = |dir: &std::path::Path| -> Vec<String> {
+            let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+            let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+            let timing: Vec<usize> = ["wall_s", "charts/env_steps_per_s"]
+                .iter()
+                .map(|t| header.iter().position(|h| h == t).unwrap())
+                .collect();
+            csv.lines()
+                .map(|l| {
+                    let mut c: Vec<&str> = l.split(',').collect();
+                    for &i in &timing {
+                        c[i] = "";
+                    }
+                    c.join(",")
+                })
+                .collect()
+        };
+        assert_eq!(untimed(&early.out), untimed(&whole.out));
         // byol has no context columns.
         let o = short("byol", Variant::Byol);
         train(&o, &mut sink).unwrap().unwrap();

@@ -54,6 +54,7 @@ pub fn tiny_run_with(
         out: out.clone(),
         resume: false,
         stop_after_episodes: None,
+        stop_after_dino_steps: None,
         progress: false,
         manifest: None,
     };
