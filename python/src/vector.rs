@@ -164,8 +164,10 @@ impl VectorEnv {
                     }
                     Ok(())
                 };
+                // Without a pool `block` is every slot: one block on the calling thread. With
+                // one, `block` < the slot count (2 <= threads <= slots).
                 match &self.pool {
-                    Some(pool) if slots.len() > block => pool.install(|| {
+                    Some(pool) => pool.install(|| {
                         slots
                             .par_chunks_mut(block)
                             .zip(obs.par_chunks_mut(block * OBS_LEN))
@@ -175,14 +177,7 @@ impl VectorEnv {
                             .enumerate()
                             .try_for_each(|(b, blk)| step_block(b, blk))
                     })?,
-                    _ => slots
-                        .chunks_mut(block)
-                        .zip(obs.chunks_mut(block * OBS_LEN))
-                        .zip(reports.chunks_mut(block))
-                        .zip(ended.chunks_mut(block))
-                        .zip(actions.chunks(block))
-                        .enumerate()
-                        .try_for_each(|(b, blk)| step_block(b, blk))?,
+                    None => step_block(0, ((((slots, obs), reports), ended), actions))?,
                 }
             }
             Mode::Rounds { env, out, .. } => {
