@@ -6,8 +6,9 @@
 //!     --glimpses glimpses.u8 --logits-out logits.f32 --runs 2000
 //! ```
 //!
-//! `--random-small FILE` first writes the core tests' pseudo-random `small` f32 `byol` weights
-//! (seed 1) to `FILE` and uses them (`--weights` is then not needed).
+//! `--random-small FILE` first writes the core tests' pseudo-random `small` `byol` weights
+//! (seed 1) to `FILE` and uses them (`--weights` is then not needed), in f32 or, after
+//! `--precision f16`, in f16.
 //!
 //! `--glimpses` holds `N` observations of `OBS_LEN` bytes (84x84 RGB, HWC), back to back. One
 //! episode (no context: a `byol` file) runs through them in order, each decision's previous
@@ -29,8 +30,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-const USAGE: &str = "usage: decision_timing (--weights FILE | --random-small FILE) \
-                     --glimpses FILE [--logits-out FILE] [--runs N]";
+const USAGE: &str = "usage: decision_timing (--weights FILE | [--precision f32|f16] \
+                     --random-small FILE) --glimpses FILE [--logits-out FILE] [--runs N]";
 
 fn main() -> ExitCode {
     match run(std::env::args().skip(1).collect()) {
@@ -44,6 +45,7 @@ fn main() -> ExitCode {
 
 fn run(args: Vec<String>) -> Result<(), String> {
     let (mut weights, mut glimpses, mut logits_out, mut runs) = (None, None, None, 2000usize);
+    let mut precision = Precision::F32;
     let mut it = args.into_iter();
     while let Some(a) = it.next() {
         let v = it.next().ok_or_else(|| format!("{a} needs a value"))?;
@@ -51,10 +53,21 @@ fn run(args: Vec<String>) -> Result<(), String> {
             "--weights" => weights = Some(PathBuf::from(v)),
             "--random-small" => {
                 let arch = ModelArch::new(Preset::Small, Variant::Byol);
-                let file = common::valid_file(&arch, Precision::F32, 1);
+                let file = common::valid_file(&arch, precision, 1);
                 let path = PathBuf::from(v);
                 std::fs::write(&path, file).map_err(|e| format!("{}: {e}", path.display()))?;
                 weights = Some(path);
+            }
+            "--precision" => {
+                precision = match v.as_str() {
+                    "f32" => Precision::F32,
+                    "f16" => Precision::F16,
+                    _ => {
+                        return Err(format!(
+                            "--precision: '{v}' (f32 or f16; before --random-small)"
+                        ));
+                    }
+                }
             }
             "--glimpses" => glimpses = Some(PathBuf::from(v)),
             "--logits-out" => logits_out = Some(PathBuf::from(v)),

@@ -598,7 +598,12 @@ pub(crate) mod avx512 {
         }
         let mut out = [[0i32; NR]; MR];
         if MR * NR == 16 {
-            let flat: [__m512i; 16] = core::array::from_fn(|k| acc[k / NR][k % NR]);
+            // A loop, not `array::from_fn`: a closure does not inherit the caller's
+            // `#[target_feature]`s, and would move the vectors through memory.
+            let mut flat = [acc[0][0]; 16];
+            for k in 0..16 {
+                flat[k] = acc[k / NR][k % NR];
+            }
             let mut sums = [0i32; 16];
             // SAFETY: `sums` is 64 writable bytes; the store is unaligned.
             unsafe { _mm512_storeu_si512(sums.as_mut_ptr() as *mut __m512i, reduce16(&flat)) };

@@ -52,8 +52,12 @@ pub(crate) fn dot_tile<E: Elem, const MR: usize, const NR: usize>(
         // SAFETY: `b < len / 8`, so elements `8b..8b+8` are inside every `x` row (each `len`
         // floats) and every weight row (at least `len * E::SIZE` bytes, checked above).
         unsafe {
-            let xv: [__m256; NR] =
-                core::array::from_fn(|n| _mm256_loadu_ps(xs[n].as_ptr().add(b * 8)));
+            // A loop, not `array::from_fn`: a closure does not inherit the caller's
+            // `#[target_feature]`s, so an intrinsic inside one may be left uninlined.
+            let mut xv = [_mm256_setzero_ps(); NR];
+            for n in 0..NR {
+                xv[n] = _mm256_loadu_ps(xs[n].as_ptr().add(b * 8));
+            }
             for m in 0..MR {
                 let wv = load_w::<E>(w[m].as_ptr().add(b * 8 * E::SIZE));
                 for n in 0..NR {

@@ -47,30 +47,37 @@ fn reduce16(v: [__m512; 16]) -> [f32; 16] {
     // SAFETY: register-only shuffles and adds of AVX-512F (present wherever this module
     // runs), and one unaligned store into a local array of 16 floats.
     unsafe {
+        // Plain loops, not `array::from_fn`: a closure does not inherit the caller's
+        // `#[target_feature]`s, so intrinsics inside one are not inlined (measured: calls to
+        // `_mm512_add_ps` and `_mm512_shuffle_f32x4` took 40% of a decision).
+        let zero = _mm512_setzero_ps();
         // Lane i + lane i+8: [a.lo + a.hi | b.lo + b.hi].
-        let l1: [__m512; 8] = core::array::from_fn(|k| {
+        let mut l1 = [zero; 8];
+        for k in 0..8 {
             let (a, b) = (v[2 * k], v[2 * k + 1]);
-            _mm512_add_ps(
+            l1[k] = _mm512_add_ps(
                 _mm512_shuffle_f32x4::<0x44>(a, b),
                 _mm512_shuffle_f32x4::<0xEE>(a, b),
-            )
-        });
+            );
+        }
         // + 4: one 128-bit quarter per product.
-        let l2: [__m512; 4] = core::array::from_fn(|k| {
+        let mut l2 = [zero; 4];
+        for k in 0..4 {
             let (p, q) = (l1[2 * k], l1[2 * k + 1]);
-            _mm512_add_ps(
+            l2[k] = _mm512_add_ps(
                 _mm512_shuffle_f32x4::<0x88>(p, q),
                 _mm512_shuffle_f32x4::<0xDD>(p, q),
-            )
-        });
+            );
+        }
         // + 2, within each quarter.
-        let l3: [__m512; 2] = core::array::from_fn(|k| {
+        let mut l3 = [zero; 2];
+        for k in 0..2 {
             let (r, s) = (l2[2 * k], l2[2 * k + 1]);
-            _mm512_add_ps(
+            l3[k] = _mm512_add_ps(
                 _mm512_shuffle_ps::<0x44>(r, s),
                 _mm512_shuffle_ps::<0xEE>(r, s),
-            )
-        });
+            );
+        }
         // + 1.
         let (t, u) = (l3[0], l3[1]);
         let sums = _mm512_add_ps(
@@ -98,8 +105,11 @@ pub(crate) fn dot_tile<E: Elem, const MR: usize, const NR: usize>(
         // SAFETY: `b < len / 16`, so elements `16b..16b+16` are inside every `x` row (each
         // `len` floats) and every weight row (at least `len * E::SIZE` bytes, checked above).
         unsafe {
-            let xv: [__m512; NR] =
-                core::array::from_fn(|n| _mm512_loadu_ps(xs[n].as_ptr().add(b * 16)));
+            // A loop, not `array::from_fn` (see `reduce16`).
+            let mut xv = [_mm512_setzero_ps(); NR];
+            for n in 0..NR {
+                xv[n] = _mm512_loadu_ps(xs[n].as_ptr().add(b * 16));
+            }
             for m in 0..MR {
                 let wv = load_w::<E>(w[m].as_ptr().add(b * 16 * E::SIZE));
                 for n in 0..NR {
@@ -111,7 +121,12 @@ pub(crate) fn dot_tile<E: Elem, const MR: usize, const NR: usize>(
     let mut out = [[0.0f32; NR]; MR];
     // Tiles of 16 products reduce together (the same bits as one by one).
     let joint: Option<[f32; 16]> = if MR * NR == 16 {
-        Some(reduce16(core::array::from_fn(|i| acc[i / NR][i % NR])))
+        // SAFETY: a register constant (AVX-512F, present wherever this module runs).
+        let mut flat = [unsafe { _mm512_setzero_ps() }; 16];
+        for i in 0..16 {
+            flat[i] = acc[i / NR][i % NR];
+        }
+        Some(reduce16(flat))
     } else {
         None
     };
