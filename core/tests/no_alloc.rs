@@ -15,22 +15,22 @@ use cawm_core::weights::{Precision, Weights};
 use cawm_core::{KernelPath, kernel_path, with_kernel_path};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell as StdCell;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 struct Counting;
 
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
 thread_local! {
-    // Only this test's thread is counted (the harness may allocate on its own threads).
+    // Only this test's thread is counted (the harness may allocate on its own threads), in a
+    // counter of its own: one shared counter made a test running beside another count the
+    // other's allocations too (a flaky failure, seen once in five runs).
     static COUNTING: StdCell<bool> = const { StdCell::new(false) };
+    static ALLOCATIONS: StdCell<usize> = const { StdCell::new(0) };
 }
 
 // SAFETY: every call is forwarded unchanged to the system allocator; only a counter is added.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+            ALLOCATIONS.with(|n| n.set(n.get() + 1));
         }
         // SAFETY: same layout contract as the caller's.
         unsafe { System.alloc(layout) }
@@ -38,7 +38,7 @@ unsafe impl GlobalAlloc for Counting {
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+            ALLOCATIONS.with(|n| n.set(n.get() + 1));
         }
         // SAFETY: `ptr` came from this allocator with `layout`; same contract as the caller's.
         unsafe { System.realloc(ptr, layout, new_size) }
@@ -55,11 +55,11 @@ static GLOBAL: Counting = Counting;
 
 /// `f()` and the number of allocations (and reallocations) it made on this thread.
 fn counted<T>(f: impl FnOnce() -> T) -> (T, usize) {
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = ALLOCATIONS.with(|n| n.get());
     COUNTING.with(|c| c.set(true));
     let out = f();
     COUNTING.with(|c| c.set(false));
-    (out, ALLOCATIONS.load(Ordering::Relaxed) - before)
+    (out, ALLOCATIONS.with(|n| n.get()) - before)
 }
 
 /// One kind of decision, on the agent and its gaze cell.

@@ -543,28 +543,36 @@ pub(crate) mod avx512 {
     /// 32-bit lanes, of 64-bit lanes, then of 128-bit lanes).
     #[inline(always)]
     fn reduce16(v: &[__m512i; 16]) -> __m512i {
-        // SAFETY: register shuffles and adds only.
-        unsafe {
-            let four = |a: __m512i, b: __m512i, c: __m512i, d: __m512i| {
+        // `#[inline(always)]` functions, not closures: a closure does not inherit the
+        // caller's `#[target_feature]`s, so its intrinsics stay calls (measured: they took
+        // over half of a `small` q8 decision).
+        #[inline(always)]
+        fn four(a: __m512i, b: __m512i, c: __m512i, d: __m512i) -> __m512i {
+            // SAFETY: register shuffles and adds only, inlined into the AVX-512 caller.
+            unsafe {
                 let ab = _mm512_add_epi32(_mm512_unpacklo_epi32(a, b), _mm512_unpackhi_epi32(a, b));
                 let cd = _mm512_add_epi32(_mm512_unpacklo_epi32(c, d), _mm512_unpackhi_epi32(c, d));
                 // Per 128-bit lane: partial sums of a, b, c, d.
                 _mm512_add_epi32(_mm512_unpacklo_epi64(ab, cd), _mm512_unpackhi_epi64(ab, cd))
-            };
-            let q = [
-                four(v[0], v[1], v[2], v[3]),
-                four(v[4], v[5], v[6], v[7]),
-                four(v[8], v[9], v[10], v[11]),
-                four(v[12], v[13], v[14], v[15]),
-            ];
-            let pair = |a: __m512i, b: __m512i| {
+            }
+        }
+        let q = [
+            four(v[0], v[1], v[2], v[3]),
+            four(v[4], v[5], v[6], v[7]),
+            four(v[8], v[9], v[10], v[11]),
+            four(v[12], v[13], v[14], v[15]),
+        ];
+        #[inline(always)]
+        fn pair(a: __m512i, b: __m512i) -> __m512i {
+            // SAFETY: as in `four`.
+            unsafe {
                 _mm512_add_epi32(
                     _mm512_shuffle_i64x2::<0b10_00_10_00>(a, b),
                     _mm512_shuffle_i64x2::<0b11_01_11_01>(a, b),
                 )
-            };
-            pair(pair(q[0], q[1]), pair(q[2], q[3]))
+            }
         }
+        pair(pair(q[0], q[1]), pair(q[2], q[3]))
     }
 
     #[inline(always)]
