@@ -3,6 +3,12 @@
 //! `nn::kernel::multiversion!`'s `#[target_feature]` copies, after the dispatch checked the
 //! CPU, and in the tests behind `KernelPath::is_available`. The `unsafe` of the crate lives
 //! here: raw-pointer vector loads after one bounds check per call.
+//!
+//! No intrinsic may be called inside a closure (`array::from_fn(|i| _mm512_...)`, `let f = |a|
+//! ...`): a closure does not inherit the `#[target_feature]`s of the layer copy it sits in, so
+//! its intrinsics are not inlined and every one becomes a call that moves its vectors through
+//! memory. That made the AVX-512 paths 2.3x (f32) and 2.6x (q8) slower than they are
+//! (docs/performance.md); plain loops and `#[inline(always)]` functions inline properly.
 #![allow(unsafe_code)]
 
 #[cfg(target_arch = "x86_64")]
