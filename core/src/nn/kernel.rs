@@ -5,7 +5,7 @@
 //! | path | lanes | tile (conv) | reduction |
 //! |------|------:|-------------|-----------|
 //! | `avx512`, `avx512vnni` | 16 | 4 x 4 | FMA, then a fixed tree (16 at once) |
-//! | `avx2` | 8 | 4 x 2 | FMA, then a fixed tree |
+//! | `avx2` | 8 | 4 x 3 | FMA, then a fixed tree |
 //! | `portable` | 8 / 16 | 4 x 4 | mul + add, pairwise |
 //!
 //! A plain build runs the best path of the CPU it runs on (`nn::kernel_path`); no
@@ -36,7 +36,7 @@ pub(crate) trait Kernels {
     /// The path these kernels are.
     #[allow(dead_code)]
     const PATH: KernelPath;
-    /// Output positions per convolution tile (patches sharing each weight load): 2 or 4.
+    /// Output positions per convolution tile (patches sharing each weight load): 3 or 4.
     const CONV_NR: usize;
     /// `out[m][n] = w[m] . xs[n]`: `MR` weight rows (`xs[0].len()` elements of `E` each, read
     /// from little-endian bytes) dotted with `NR` f32 rows of one length. `PL` is the lane count
@@ -263,11 +263,13 @@ mod tests {
             let c = case(&mut rng, len);
             check::<K, F32, 8, 4, 4>(&c.b32, &c, "f32");
             check::<K, F32, 8, 4, 2>(&c.b32, &c, "f32");
+            check::<K, F32, 8, 4, 3>(&c.b32, &c, "f32");
             check::<K, F32, 8, CONV_MR, 4>(&c.b32, &c, "f32");
             check::<K, F32, 16, 4, 1>(&c.b32, &c, "f32");
             check::<K, F32, 16, 1, 3>(&c.b32, &c, "f32");
             check::<K, F16, 8, 4, 4>(&c.b16, &c, "f16");
             check::<K, F16, 8, 4, 2>(&c.b16, &c, "f16");
+            check::<K, F16, 8, 4, 3>(&c.b16, &c, "f16");
             check::<K, F16, 16, MATVEC_MR, 1>(&c.b16, &c, "f16");
             check::<K, F16, 16, 3, 1>(&c.b16, &c, "f16");
         }

@@ -25,8 +25,9 @@ mod paths {
     use crate::nn::kernel::{KernelPath, Kernels};
     use crate::nn::q8::dot as q8;
 
-    /// AVX2 + FMA + F16C: 8 f32 lanes, a 4 x 2 convolution tile (16 registers hold 8
-    /// accumulators, 2 patch vectors and a weight vector); q8 widens to `i16` for `vpmaddwd`.
+    /// AVX2 + FMA + F16C: 8 f32 lanes, a 4 x 3 convolution tile (the 16 registers hold 12
+    /// accumulators, 3 patch vectors and a weight vector; 4 x 3 decided `small` f32 in 0.84x
+    /// the time of 4 x 2, 4 x 4 spills: docs/performance.md); q8 widens to `i16` for `vpmaddwd`.
     pub(crate) struct Avx2;
     /// AVX-512 F + BW: 16 f32 lanes, 4 x 4 tiles; q8 widens to `i16` for `vpmaddwd`.
     pub(crate) struct Avx512;
@@ -35,7 +36,7 @@ mod paths {
 
     impl Kernels for Avx2 {
         const PATH: KernelPath = KernelPath::Avx2;
-        const CONV_NR: usize = 2;
+        const CONV_NR: usize = 3;
         #[inline(always)]
         fn dot_tile<E: Elem, const PL: usize, const MR: usize, const NR: usize>(
             w: [&[u8]; MR],
