@@ -17,7 +17,8 @@
 //! `CAWM_KERNEL_PATH=portable|avx2|avx512|avx512vnni` picks another the CPU has), so no
 //! `-C target-cpu` is needed. Besides criterion's estimate of the mean, each case times `DECISIONS` (default
 //! 3000; burn a tenth of that) individual decisions after a warm-up and prints p50 / p99 / max,
-//! the fraction of one core's f32 arithmetic limit (`cawm::latency::PEAK_F32_FLOPS`) that the
+//! the fraction of one core's f32 arithmetic limit (`cawm::latency::peak_flops`: measured on
+//! this core, or `CAWM_PEAK_GFLOPS`) that the
 //! median reaches (for q8 also of the int8 (VNNI) limit, taken as four times the f32 one), and
 //! how many times faster than burn's median on the same preset it is.
 //! Run some cases only with `ONLY=small/f16,tiny` (substrings of `preset/precision`; burn's
@@ -230,6 +231,15 @@ fn print_table(table: &[Row], runs: usize) {
         runs,
         (runs / 10).max(1),
         PAPER_FEWER
+    );
+    println!(
+        "f32 limit of this core: {:.0} GFLOP/s ({})",
+        cawm::latency::peak_flops() / 1e9,
+        if std::env::var("CAWM_PEAK_GFLOPS").is_ok() {
+            "CAWM_PEAK_GFLOPS"
+        } else {
+            "measured: FMA chains of its widest vectors"
+        }
     );
     println!(
         "case          MFLOP     p50 us     p99 us     max us   of the f32 limit   of its own limit   \

@@ -4,17 +4,103 @@
 
 use cawm_core::model::{ConvLayer, EncoderArch, ModelArch, ResNetArch};
 
-/// One core's f32 arithmetic limit on the project machine, in FLOP/s: the anchor of
-/// about 0.13 ms for the `small` preset's 17 MFLOP (AVX-512, two FMA ports). Override with
-/// the environment variable `CAWM_PEAK_GFLOPS` on another machine.
+/// One core's f32 arithmetic limit on the project's first machine, in FLOP/s: the issue's
+/// anchor of about 0.13 ms for the `small` preset's 17 MFLOP (Sapphire Rapids, AVX-512, two FMA
+/// ports). Used only where the limit cannot be measured ([`measured_peak_flops`]: off x86_64).
 pub const PEAK_F32_FLOPS: f64 = 17.0e6 / 0.13e-3;
 
-/// The f32 limit in force: `CAWM_PEAK_GFLOPS` (GFLOP/s) if set, else [`PEAK_F32_FLOPS`].
+/// The f32 limit in force: `CAWM_PEAK_GFLOPS` (GFLOP/s) if set, else this core's measured FMA
+/// throughput ([`measured_peak_flops`], once per process), else [`PEAK_F32_FLOPS`].
 pub fn peak_flops() -> f64 {
+    static PEAK: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
     std::env::var("CAWM_PEAK_GFLOPS")
         .ok()
         .and_then(|s| s.parse::<f64>().ok())
-        .map_or(PEAK_F32_FLOPS, |g| g * 1e9)
+        .map(|g| g * 1e9)
+        .unwrap_or_else(|| *PEAK.get_or_init(|| measured_peak_flops().unwrap_or(PEAK_F32_FLOPS)))
+}
+
+/// This core's f32 limit, measured: independent chains of fused multiply-adds of the widest
+/// vectors the CPU has (AVX-512, else AVX2 + FMA), enough chains to hide the FMA latency on
+/// two FMA ports, best of five runs of about 5 ms. `None` off x86_64 or without FMA. The
+/// machines here differ (a Zen 5 core does about twice the Sapphire Rapids anchor), so
+/// a fraction of a fixed constant would say little.
+pub fn measured_peak_flops() -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let (lanes, run): (usize, fn(usize) -> f32) = if std::is_x86_feature_detected!("avx512f") {
+            (16, fma::avx512)
+        } else if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            (8, fma::avx2)
+        } else {
+            return None;
+        };
+        const ITERS: usize = 500_000;
+        let mut best = f64::INFINITY;
+        for _ in 0..5 {
+            let t = std::time::Instant::now();
+            std::hint::black_box(run(std::hint::black_box(ITERS)));
+            best = best.min(t.elapsed().as_secs_f64());
+        }
+        Some((ITERS * fma::CHAINS * lanes * 2) as f64 / best)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    None
+}
+
+/// The FMA loops of [`measured_peak_flops`].
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod fma {
+    use std::arch::x86_64::*;
+
+    /// Independent accumulator chains: FMA latency (4 cycles) x 2 ports needs 8; 12 leaves room.
+    pub(super) const CHAINS: usize = 12;
+
+    /// `n` rounds of `CHAINS` 16-lane FMAs; the sum, so that nothing is optimized away.
+    pub(super) fn avx512(n: usize) -> f32 {
+        #[target_feature(enable = "avx512f")]
+        fn inner(n: usize) -> f32 {
+            let (a, b) = (_mm512_set1_ps(0.999_999), _mm512_set1_ps(1e-7));
+            let mut acc = [_mm512_set1_ps(1.0); CHAINS];
+            for _ in 0..n {
+                for v in acc.iter_mut() {
+                    *v = _mm512_fmadd_ps(*v, a, b);
+                }
+            }
+            let mut sum = _mm512_setzero_ps();
+            for v in acc {
+                sum = _mm512_add_ps(sum, v);
+            }
+            _mm512_reduce_add_ps(sum)
+        }
+        // SAFETY: only called after `is_x86_feature_detected!("avx512f")`.
+        unsafe { inner(n) }
+    }
+
+    /// `n` rounds of `CHAINS` 8-lane FMAs; the sum.
+    pub(super) fn avx2(n: usize) -> f32 {
+        #[target_feature(enable = "avx2,fma")]
+        fn inner(n: usize) -> f32 {
+            let (a, b) = (_mm256_set1_ps(0.999_999), _mm256_set1_ps(1e-7));
+            let mut acc = [_mm256_set1_ps(1.0); CHAINS];
+            for _ in 0..n {
+                for v in acc.iter_mut() {
+                    *v = _mm256_fmadd_ps(*v, a, b);
+                }
+            }
+            let mut lanes = [0.0f32; 8];
+            let mut sum = _mm256_setzero_ps();
+            for v in acc {
+                sum = _mm256_add_ps(sum, v);
+            }
+            // SAFETY: `lanes` is 8 writable floats; the store is unaligned.
+            unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), sum) };
+            lanes.iter().sum()
+        }
+        // SAFETY: only called after `is_x86_feature_detected!("avx2")` and `("fma")`.
+        unsafe { inner(n) }
+    }
 }
 
 /// Multiply-adds of one decision (encoder, LSTM step, actor; biases, activations and pooling
