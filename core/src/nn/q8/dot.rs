@@ -402,6 +402,10 @@ pub(crate) mod avx2 {
         out
     }
 
+    /// The `MR x NR` tile two weight rows at a time ([`rows2`]): a whole `4 x 4` tile's 16
+    /// accumulators, 4 patch vectors and a weight vector would need 21 of AVX2's 16 registers
+    /// and spill; two rows use 2 NR + NR + 1 (13 for NR = 4), at the cost of widening each patch
+    /// block once per pair of rows. Integer sums: the grouping changes no bit.
     #[inline(always)]
     pub(crate) fn dot_u8_tile<const MR: usize, const NR: usize>(
         w: [&[i8]; MR],
@@ -409,19 +413,41 @@ pub(crate) mod avx2 {
     ) -> [[i32; NR]; MR] {
         let len = super::tile_len(&w, &x);
         let whole = len / V * V;
+        let mut out = [[0i32; NR]; MR];
+        let mut m = 0;
+        while m + 2 <= MR {
+            let pair = rows2::<2, NR>([w[m], w[m + 1]], x, whole);
+            out[m] = pair[0];
+            out[m + 1] = pair[1];
+            m += 2;
+        }
+        if m < MR {
+            out[m] = rows2::<1, NR>([w[m]], x, whole)[0];
+        }
+        super::tile_tail(&w, &x, whole, &mut out);
+        out
+    }
+
+    /// The whole blocks (`..whole`) of `R <= 2` weight rows dotted with `NR` patches.
+    #[inline(always)]
+    fn rows2<const R: usize, const NR: usize>(
+        w: [&[i8]; R],
+        x: [&[u8]; NR],
+        whole: usize,
+    ) -> [[i32; NR]; R] {
         // SAFETY: zeroing needs no memory access.
-        let mut acc = [[unsafe { _mm256_setzero_si256() }; NR]; MR];
+        let mut acc = [[unsafe { _mm256_setzero_si256() }; NR]; R];
         let mut i = 0;
         while i < whole {
-            // SAFETY: `i + 16 <= whole <= len`, and every row holds `len` elements (checked);
-            // the loads are unaligned.
+            // SAFETY: `i + V <= whole <= len`, and every row holds `len` elements (checked by
+            // `tile_len` in the caller).
             unsafe {
                 let mut xv = [_mm256_setzero_si256(); NR];
                 for n in 0..NR {
                     let v = _mm_loadu_si128(x[n].as_ptr().add(i) as *const __m128i);
                     xv[n] = _mm256_cvtepu8_epi16(v);
                 }
-                for m in 0..MR {
+                for m in 0..R {
                     let wb = _mm_loadu_si128(w[m].as_ptr().add(i) as *const __m128i);
                     let wv = _mm256_cvtepi8_epi16(wb);
                     for n in 0..NR {
@@ -431,13 +457,12 @@ pub(crate) mod avx2 {
             }
             i += V;
         }
-        let mut out = [[0i32; NR]; MR];
-        for m in 0..MR {
+        let mut out = [[0i32; NR]; R];
+        for m in 0..R {
             for n in 0..NR {
                 out[m][n] = hsum(acc[m][n]);
             }
         }
-        super::tile_tail(&w, &x, whole, &mut out);
         out
     }
 }
@@ -735,6 +760,11 @@ mod tests {
                 K::dot_u8_tile::<1, 1>([rows[1]], [x8s[2]])[0][0],
                 expect8(1, 2)
             );
+            // An odd row count (AVX2 tiles rows in pairs, then one).
+            let three = K::dot_u8_tile::<3, 2>([rows[0], rows[1], rows[2]], [x8s[1], x8s[3]]);
+            for m in 0..3 {
+                assert_eq!(three[m], [expect8(m, 1), expect8(m, 3)], "len {len}");
+            }
         }
     }
 }
