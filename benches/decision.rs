@@ -232,14 +232,10 @@ fn print_table(table: &[Row], runs: usize) {
         (runs / 10).max(1),
         PAPER_FEWER
     );
+    let (peak, source) = cawm::latency::peak_flops_and_source();
     println!(
-        "f32 limit of this core: {:.0} GFLOP/s ({})",
-        cawm::latency::peak_flops() / 1e9,
-        if std::env::var("CAWM_PEAK_GFLOPS").is_ok() {
-            "CAWM_PEAK_GFLOPS"
-        } else {
-            "measured: FMA chains of its widest vectors"
-        }
+        "f32 limit of this core: {:.0} GFLOP/s ({source})",
+        peak / 1e9
     );
     println!(
         "case          MFLOP     p50 us     p99 us     max us   of the f32 limit   of its own limit   \

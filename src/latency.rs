@@ -12,12 +12,25 @@ pub const PEAK_F32_FLOPS: f64 = 17.0e6 / 0.13e-3;
 /// The f32 limit in force: `CAWM_PEAK_GFLOPS` (GFLOP/s) if set, else this core's measured FMA
 /// throughput ([`measured_peak_flops`], once per process), else [`PEAK_F32_FLOPS`].
 pub fn peak_flops() -> f64 {
-    static PEAK: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
-    std::env::var("CAWM_PEAK_GFLOPS")
+    peak_flops_and_source().0
+}
+
+/// [`peak_flops`] and where it came from, in words (for the tables that print it).
+pub fn peak_flops_and_source() -> (f64, &'static str) {
+    static MEASURED: std::sync::OnceLock<Option<f64>> = std::sync::OnceLock::new();
+    if let Some(g) = std::env::var("CAWM_PEAK_GFLOPS")
         .ok()
         .and_then(|s| s.parse::<f64>().ok())
-        .map(|g| g * 1e9)
-        .unwrap_or_else(|| *PEAK.get_or_init(|| measured_peak_flops().unwrap_or(PEAK_F32_FLOPS)))
+    {
+        return (g * 1e9, "CAWM_PEAK_GFLOPS");
+    }
+    match *MEASURED.get_or_init(measured_peak_flops) {
+        Some(f) => (f, "measured: FMA chains of its widest vectors"),
+        None => (
+            PEAK_F32_FLOPS,
+            "not measurable here: the Sapphire Rapids anchor",
+        ),
+    }
 }
 
 /// This core's f32 limit, measured: independent chains of fused multiply-adds of the widest
