@@ -68,6 +68,7 @@ use crate::nn::input::Window;
 use crate::nn::linear::{linear, row};
 use crate::nn::lstm::lstm_cell;
 use crate::nn::norm::{layer_norm, normalize};
+use crate::nn::packed_conv;
 use crate::nn::pool::global_avg_pool;
 use crate::nn::resnet::{Float, resnet18};
 use crate::rng::Rng;
@@ -111,8 +112,26 @@ impl<'w, 'ws> Agent<'w, 'ws> {
             prev_action: START_TOKEN,
             context_ready: !arch.variant.has_context(),
         };
+        agent.pack();
         agent.reset();
         Ok(agent)
+    }
+
+    /// Pack the observation encoder's convolution weights into their region
+    /// (`nn::packed_conv`), once: an f32 or f16 file on x86_64 (elsewhere the region is empty).
+    fn pack(&mut self) {
+        let l = self.layout;
+        if self.q8.is_some() || l.total == l.packed {
+            return;
+        }
+        if let EncoderArch::Conv { convs, .. } = self.weights.arch().encoder {
+            let mut dst = &mut self.ws[l.packed..l.total];
+            for (layer, t) in convs.layers().iter().zip(&self.weights.convs) {
+                let (this, rest) = dst.split_at_mut(packed_conv::packed_len(layer));
+                packed_conv::pack(layer, t.w, this);
+                dst = rest;
+            }
+        }
     }
 
     /// The architecture being run.
@@ -307,6 +326,7 @@ impl<'w, 'ws> Agent<'w, 'ws> {
                     arch.obs_size,
                     (&mut *even, &mut *odd),
                     patches,
+                    &[],
                 );
                 let out: &[f32] = if out_even { even } else { odd };
                 global_avg_pool(&out[..convs.flat_dim(arch.obs_size)], c);
@@ -389,7 +409,7 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         if self.q8.is_some() {
             return &[];
         }
-        &self.ws[self.layout.logits..self.layout.total]
+        &self.ws[self.layout.logits..self.layout.packed]
     }
 
     /// The 81 integer logits of the last decision of a q8 file, in Q16 (`value = q / 2^16`;
@@ -461,7 +481,8 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         let (x, rest) = rest.split_at_mut(l.h - l.x);
         let (h, rest) = rest.split_at_mut(l.c - l.h);
         let (c, rest) = rest.split_at_mut(l.gates - l.c);
-        let (gates, logits) = rest.split_at_mut(l.logits - l.gates);
+        let (gates, rest) = rest.split_at_mut(l.logits - l.gates);
+        let (logits, packed) = rest.split_at_mut(l.packed - l.logits);
         let (z, rest) = x.split_at_mut(arch.feature_dim());
         match arch.encoder {
             EncoderArch::Conv { convs, .. } => {
@@ -472,6 +493,7 @@ impl<'w, 'ws> Agent<'w, 'ws> {
                     arch.obs_size,
                     (&mut *even, &mut *odd),
                     patches,
+                    packed,
                 );
                 let flat_len = convs.flat_dim(arch.obs_size);
                 // Flattened [C, H, W]: the last layer's output as stored.
@@ -506,7 +528,8 @@ impl<'w, 'ws> Agent<'w, 'ws> {
 }
 
 /// The convolutions `convs` (tensors `t`) + ReLU on `input`, ping-ponging between `even` and
-/// `odd`; returns whether the last output is in `even`.
+/// `odd`; returns whether the last output is in `even`. `packed`: the layers' packed weights
+/// one after another (`Agent::pack`), or empty.
 fn conv_stack(
     convs: &ConvStack,
     t: &[ConvTensors<'_>],
@@ -514,19 +537,23 @@ fn conv_stack(
     obs_size: usize,
     (even, odd): (&mut [f32], &mut [f32]),
     patches: &mut [f32],
+    mut packed: &[f32],
 ) -> bool {
     let mut side = obs_size;
     for (i, layer) in convs.layers().iter().enumerate() {
         let t = &t[i];
         let out_len = layer.out_channels * layer.out_size(side) * layer.out_size(side);
+        let n = packed_conv::packed_len(layer).min(packed.len());
+        let (p, rest) = packed.split_at(n);
+        packed = rest;
         if i == 0 {
-            conv2d_relu(layer, input, t.w, t.b, patches, &mut even[..out_len]);
+            conv2d_relu(layer, input, p, t.w, t.b, patches, &mut even[..out_len]);
         } else if i % 2 == 1 {
             let src = Input::Chw { data: even, side };
-            conv2d_relu(layer, &src, t.w, t.b, patches, &mut odd[..out_len]);
+            conv2d_relu(layer, &src, p, t.w, t.b, patches, &mut odd[..out_len]);
         } else {
             let src = Input::Chw { data: odd, side };
-            conv2d_relu(layer, &src, t.w, t.b, patches, &mut even[..out_len]);
+            conv2d_relu(layer, &src, p, t.w, t.b, patches, &mut even[..out_len]);
         }
         side = layer.out_size(side);
     }

@@ -2,7 +2,9 @@
 //!
 //! Layout (f32 offsets, in this order): the outputs of even-numbered convolutions, of
 //! odd-numbered ones (they ping-pong), the im2col patches of one output row, the LSTM input
-//! `[z, e(a), c_task]`, `h`, `c`, the gates `[4 * hidden]` and the 81 logits. A ResNet-18
+//! `[z, e(a), c_task]`, `h`, `c`, the gates `[4 * hidden]`, the 81 logits and, on x86_64, the
+//! observation encoder's convolution weights packed for `nn::packed_conv` (written once by
+//! `Agent::new`; `small`: 75,776 f32, 303 KB; `tiny` less; none for `paper`). A ResNet-18
 //! encoder (`paper`) uses the first two regions as its scratch (the stem's output, then two
 //! block maps) and its block-input map (`nn::resnet::regions`): 112,896 and 28,224 f32 on
 //! 84x84, with 82,944 of patches (whole maps of the deep layers, so that their weights are read
@@ -24,6 +26,9 @@ pub(crate) struct Layout {
     pub(crate) c: usize,
     pub(crate) gates: usize,
     pub(crate) logits: usize,
+    /// The observation encoder's convolution weights packed for `nn::packed_conv` (x86_64
+    /// only; empty elsewhere and for encoders that do not use it), written at `Agent::new`.
+    pub(crate) packed: usize,
     pub(crate) total: usize,
 }
 
@@ -70,6 +75,11 @@ impl Layout {
         let c = h + hidden;
         let gates = c + hidden;
         let logits = gates + 4 * hidden;
+        let packed = logits + arch.num_actions;
+        let packed_len = match arch.encoder {
+            EncoderArch::Conv { convs, .. } => crate::nn::packed_conv::stack_packed_len(&convs),
+            EncoderArch::ResNet18(_) => 0,
+        };
         Layout {
             even: 0,
             odd: odd_at,
@@ -79,7 +89,8 @@ impl Layout {
             c,
             gates,
             logits,
-            total: logits + arch.num_actions,
+            packed,
+            total: packed + packed_len,
         }
     }
 }
@@ -144,12 +155,22 @@ mod tests {
         assert_eq!(l.odd, 12800);
         assert_eq!(l.patches - l.odd, 5184);
         assert_eq!(l.x - l.patches, 9 * 512);
-        assert_eq!(l.total - l.x, 384 + 256 + 256 + 1024 + 81);
+        assert_eq!(l.packed - l.x, 384 + 256 + 256 + 1024 + 81);
+        // Packed conv weights (x86_64): conv0 32 x 192 (16-channel blocks), conv1 64 x 512,
+        // conv2 64 x 576.
+        let packed = if cfg!(target_arch = "x86_64") {
+            32 * 192 + 64 * 512 + 64 * 576
+        } else {
+            0
+        };
+        assert_eq!(l.total - l.packed, packed);
         // cawm: the context's conv2 (256 x 7 x 7) fits the even region; conv1's patches are
         // the encoder's; the LSTM input grows by c_task.
         let c = Layout::new(&ModelArch::new(Preset::Small, Variant::Cawm));
         assert_eq!((c.odd, c.patches, c.x), (l.odd, l.patches, l.x));
-        assert_eq!(c.total - c.x, 384 + 256 + 256 + 256 + 1024 + 81);
+        assert_eq!(c.packed - c.x, 384 + 256 + 256 + 256 + 1024 + 81);
+        // The context encoder runs once an episode, unpacked.
+        assert_eq!(c.total - c.packed, packed);
     }
 
     #[test]

@@ -13,6 +13,7 @@ use super::activation::relu;
 use super::elem::Elem;
 use super::input::{self, valid_range};
 use super::kernel::{CONV_MR, Kernels, multiversion};
+use super::packed_conv;
 use super::with_elem;
 use crate::model::ConvLayer;
 use crate::weights::Tensor;
@@ -24,7 +25,7 @@ pub(crate) type Input<'a> = input::Input<'a, f32>;
 /// Write the patches of output row `oy` into `patches` (`[out_side, in * k * k]`). Inlined
 /// into each path's copy of the layer, so that its copies vectorize with that path's registers.
 #[inline(always)]
-fn fill_patches(
+pub(crate) fn fill_patches(
     layer: &ConvLayer,
     input: &Input<'_>,
     oy: usize,
@@ -188,15 +189,43 @@ pub(crate) enum Epilogue<'a> {
 /// `out = relu(conv(input, w) + b)`, `out` `[out_channels, out_side, out_side]`; `patches`
 /// holds at least `out_side * in * k * k` floats (one output row's patches; a multiple of that
 /// lets each pass over the weights serve that many rows).
+///
+/// `packed`: the layer's weights packed by `nn::packed_conv::pack`, or empty. Where the path
+/// has a packed kernel and the layer can use it, it runs from them (`nn::packed_conv`).
 pub(crate) fn conv2d_relu(
     layer: &ConvLayer,
     input: &Input<'_>,
+    packed: &[f32],
     w: Tensor<'_>,
     b: Tensor<'_>,
     patches: &mut [f32],
     out: &mut [f32],
 ) {
-    conv2d(layer, input, w, b, Epilogue::Relu, patches, out)
+    conv2d_relu_packed(layer, input, packed, w, b, patches, out)
+}
+
+multiversion! { K =>
+    /// [`conv2d_relu`], once per path.
+    fn conv2d_relu_packed(
+        layer: &ConvLayer,
+        input: &Input<'_>,
+        packed: &[f32],
+        w: Tensor<'_>,
+        b: Tensor<'_>,
+        patches: &mut [f32],
+        out: &mut [f32],
+    ) {
+        let (wb, bb) = (w.bytes(), b.bytes());
+        if K::PACKED_CONV && packed_conv::applies(layer) && packed.len() == layer.weight_len() {
+            with_elem!(w.dtype(), E => {
+                packed_conv::conv_relu::<E, K>(layer, input, packed, bb, patches, out)
+            })
+        } else {
+            with_elem!(w.dtype(), E => {
+                conv_e::<E, K>(layer, input, wb, bb, Epilogue::Relu, patches, out)
+            })
+        }
+    }
 }
 
 multiversion! { K =>
@@ -406,7 +435,7 @@ mod tests {
             &mut out,
         );
         assert_eq!(out, [0.5, 0.0, 2.0, 0.0]);
-        conv2d_relu(&layer, &input, wt, bt, &mut patches, &mut out);
+        conv2d_relu(&layer, &input, &[], wt, bt, &mut patches, &mut out);
         assert_eq!(out, [0.0, 1.0, 2.0, 0.0]);
     }
 
@@ -417,6 +446,45 @@ mod tests {
     #[test]
     fn conv_matches_the_reference_with_padding_and_from_a_scene_window() {
         crate::nn::kernel::for_each_path("f32 conv", |_| conv_matches_the_reference());
+    }
+
+    #[test]
+    fn packed_conv_matches_the_reference_from_planes_and_from_a_scene_window() {
+        crate::nn::kernel::for_each_path("packed conv", |_| packed_matches_the_reference());
+    }
+
+    fn packed_matches_the_reference() {
+        let mut rng = Rng::seed(12);
+        // 16 channels, no padding: packed on the paths that have the kernel.
+        let layer = ConvLayer::new(3, 16, 4, 2);
+        let image = TestImage::random(&mut rng);
+        let window = image.window();
+        let side = window.side;
+        let chw: Vec<f32> = image
+            .planes()
+            .iter()
+            .map(|&v| v as f32 * (1.0 / 255.0))
+            .collect();
+        let w: Vec<f32> = (0..layer.weight_len())
+            .map(|_| rng.next_f32() - 0.5)
+            .collect();
+        let b: Vec<f32> = (0..16).map(|_| rng.next_f32() - 0.5).collect();
+        let (wb, bb) = (bytes(&w), bytes(&b));
+        let wt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &wb);
+        let bt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &bb);
+        let mut packed = vec![f32::NAN; packed_conv::packed_len(&layer)];
+        packed_conv::pack(&layer, wt, &mut packed);
+        let expected = conv_ref(&layer, &chw, side, &w, &b);
+        let os = layer.out_size(side);
+        // Room for two output rows' patches: a pass of several rows.
+        let mut patches = vec![f32::NAN; 2 * os * 48];
+        for input in [Input::Chw { data: &chw, side }, Input::Hwc(window)] {
+            let mut out = vec![f32::NAN; expected.len()];
+            conv2d_relu(&layer, &input, &packed, wt, bt, &mut patches, &mut out);
+            for (a, e) in out.iter().zip(&expected) {
+                assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "{a} vs {e}");
+            }
+        }
     }
 
     fn conv_matches_the_reference() {
@@ -449,7 +517,7 @@ mod tests {
         let mut patches = vec![f32::NAN; os * 48];
         for input in [Input::Chw { data: &chw, side }, Input::Hwc(window)] {
             let mut out = vec![f32::NAN; expected.len()];
-            conv2d_relu(&layer, &input, wt, bt, &mut patches, &mut out);
+            conv2d_relu(&layer, &input, &[], wt, bt, &mut patches, &mut out);
             for (a, e) in out.iter().zip(&expected) {
                 assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "{a} vs {e}");
             }

@@ -79,6 +79,36 @@ impl Window<'_> {
         }
     }
 
+    /// Window rows `y_first..y_first + rows` as f32 `[3, rows, side]` planes, scaled by 1/255
+    /// as the patches are (0 outside the image), into `planes` (at least `3 * rows * side`).
+    /// Inlined into each kernel path's copy of the layer, so that it vectorizes with its registers.
+    #[inline(always)]
+    pub(crate) fn band_f32(&self, y_first: usize, rows: usize, planes: &mut [f32]) {
+        let side = self.side;
+        let planes = &mut planes[..3 * rows * side];
+        let (xa, xb) = valid_range(self.x0 as isize, side, 0, self.width as isize);
+        for y in 0..rows {
+            let iy = self.y0 as isize + (y_first + y) as isize;
+            let row = |c: usize| (c * rows + y) * side;
+            if iy < 0 || iy >= self.height as isize || xa == xb {
+                for c in 0..3 {
+                    planes[row(c)..row(c) + side].fill(0.0);
+                }
+                continue;
+            }
+            let first = (iy as usize * self.width + (self.x0 as isize + xa as isize) as usize) * 3;
+            let src = &self.pixels[first..first + (xb - xa) * 3];
+            for c in 0..3 {
+                let dst = &mut planes[row(c)..row(c) + side];
+                dst[..xa].fill(0.0);
+                dst[xb..].fill(0.0);
+                for (d, px) in dst[xa..xb].iter_mut().zip(src[c..].iter().step_by(3)) {
+                    *d = *px as f32 * (1.0 / 255.0);
+                }
+            }
+        }
+    }
+
     /// The byte of channel `c` at window pixel `(x, y)` (0 outside the image).
     #[inline]
     pub(crate) fn at(&self, c: usize, x: usize, y: usize) -> u8 {

@@ -5,7 +5,7 @@
 //! | path | lanes | tile (conv) | reduction |
 //! |------|------:|-------------|-----------|
 //! | `avx512`, `avx512vnni` | 16 | 4 x 4 | FMA, then a fixed tree (16 at once) |
-//! | `avx2` | 8 | 4 x 3 | FMA, then a fixed tree |
+//! | `avx2` | 8 | 4 x 3; packed layers 16 channels x 6 (`nn::packed_conv`) | FMA, then a fixed tree; packed: none (FMA in tap order) |
 //! | `portable` | 8 / 16 | 4 x 4 | mul + add, pairwise |
 //!
 //! A plain build runs the best path of the CPU it runs on (`nn::kernel_path`); no
@@ -26,6 +26,7 @@
 use super::dot::dotn;
 use super::elem::Elem;
 pub(crate) use super::kernel_path::{KernelPath, kernel_path};
+use super::packed_conv::{LANES, Taps};
 
 /// The kernels of one path, as a type, so that a layer written once is compiled once per path
 /// (`multiversion!`). The SIMD implementations (in `nn::simd`) may only run on a CPU that has
@@ -55,6 +56,20 @@ pub(crate) trait Kernels {
         w: [&[i8]; MR],
         x: [&[u8]; NR],
     ) -> [[i32; NR]; MR];
+    /// Whether the convolutions that can run packed (`nn::packed_conv`) do on this path.
+    const PACKED_CONV: bool = false;
+    /// `out[n][j] = sum over taps t of w[t][j] * x[bases[n] + offset(t)]`: 16 output channels
+    /// (`w` packed `[taps][16]`) at `NR` positions (`nn::packed_conv`). The default is the
+    /// scalar reference, for paths that do not set [`Kernels::PACKED_CONV`].
+    #[inline(always)]
+    fn packed_tile<const NR: usize>(
+        w: &[f32],
+        x: &[f32],
+        bases: [usize; NR],
+        taps: Taps,
+    ) -> [[f32; LANES]; NR] {
+        super::packed_conv::tile_ref(w, x, bases, taps)
+    }
 }
 
 /// The portable kernels (fixed-width lanes, no fused multiply-add; SSE2 for q8 on x86_64).

@@ -21,6 +21,7 @@ pub(crate) mod kernel_path;
 pub(crate) mod linear;
 pub(crate) mod lstm;
 pub(crate) mod norm;
+pub(crate) mod packed_conv;
 pub(crate) mod pool;
 pub(crate) mod q8;
 pub(crate) mod resize;

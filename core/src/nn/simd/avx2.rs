@@ -5,6 +5,7 @@
 
 use super::checked_len;
 use crate::nn::elem::Elem;
+use crate::nn::packed_conv::{LANES, Taps};
 use core::arch::x86_64::*;
 
 /// 8 weights from `p` as f32: a plain load (`F32`) or 8 halves converted by `vcvtph2ps`.
@@ -74,6 +75,61 @@ pub(crate) fn dot_tile<E: Elem, const MR: usize, const NR: usize>(
                 s += E::load(&w[m][i * E::SIZE..]) * xs[n][i];
             }
             out[m][n] = s;
+        }
+    }
+    out
+}
+
+/// `out[n][j] = sum over taps of w[tap][j] * x[bases[n] + offset(tap)]` (`nn::packed_conv`):
+/// 16 channels in two vectors x `NR` positions, each tap broadcast once per position and fused
+/// into both, in tap order.
+#[inline(always)]
+pub(crate) fn packed_tile<const NR: usize>(
+    w: &[f32],
+    x: &[f32],
+    bases: [usize; NR],
+    t: Taps,
+) -> [[f32; LANES]; NR] {
+    let taps = t.len();
+    let reach = t.reach();
+    assert!(
+        w.len() >= taps * LANES,
+        "packed weights shorter than the taps"
+    );
+    for b in bases {
+        assert!(b + reach <= x.len(), "a tap outside the input");
+    }
+    let mut out = [[0.0f32; LANES]; NR];
+    // SAFETY: every weight read is below `taps * 16` (checked above: one 16-value step per
+    // tap); every input read is at `bases[n] + offset` with `offset < reach`, and
+    // `bases[n] + reach <= x.len()` was checked for each `n`. Loads are unaligned.
+    unsafe {
+        let mut a0 = [_mm256_setzero_ps(); NR];
+        let mut a1 = [_mm256_setzero_ps(); NR];
+        let mut wp = w.as_ptr();
+        let mut xp = [x.as_ptr(); NR];
+        for n in 0..NR {
+            xp[n] = x.as_ptr().add(bases[n]);
+        }
+        for c in 0..t.channels {
+            for ky in 0..t.k {
+                let row = c * t.c_stride + ky * t.y_stride;
+                for kx in 0..t.k {
+                    let off = row + kx;
+                    let w0 = _mm256_loadu_ps(wp);
+                    let w1 = _mm256_loadu_ps(wp.add(8));
+                    wp = wp.add(LANES);
+                    for n in 0..NR {
+                        let v = _mm256_broadcast_ss(&*xp[n].add(off));
+                        a0[n] = _mm256_fmadd_ps(w0, v, a0[n]);
+                        a1[n] = _mm256_fmadd_ps(w1, v, a1[n]);
+                    }
+                }
+            }
+        }
+        for n in 0..NR {
+            _mm256_storeu_ps(out[n].as_mut_ptr(), a0[n]);
+            _mm256_storeu_ps(out[n].as_mut_ptr().add(8), a1[n]);
         }
     }
     out

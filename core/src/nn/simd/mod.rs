@@ -23,6 +23,7 @@ pub(crate) use paths::{Avx2, Avx512, Avx512Vnni};
 mod paths {
     use crate::nn::elem::Elem;
     use crate::nn::kernel::{KernelPath, Kernels};
+    use crate::nn::packed_conv::{LANES, Taps};
     use crate::nn::q8::dot as q8;
 
     /// AVX2 + FMA + F16C: 8 f32 lanes, a 4 x 3 convolution tile (the 16 registers hold 12
@@ -54,6 +55,16 @@ mod paths {
             x: [&[u8]; NR],
         ) -> [[i32; NR]; MR] {
             q8::avx2::dot_u8_tile(w, x)
+        }
+        const PACKED_CONV: bool = true;
+        #[inline(always)]
+        fn packed_tile<const NR: usize>(
+            w: &[f32],
+            x: &[f32],
+            bases: [usize; NR],
+            taps: Taps,
+        ) -> [[f32; LANES]; NR] {
+            super::avx2::packed_tile(w, x, bases, taps)
         }
     }
 
