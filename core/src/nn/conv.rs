@@ -186,27 +186,14 @@ pub(crate) enum Epilogue<'a> {
     AddRelu(&'a [f32]),
 }
 
-/// `out = relu(conv(input, w) + b)`, `out` `[out_channels, out_side, out_side]`; `patches`
-/// holds at least `out_side * in * k * k` floats (one output row's patches; a multiple of that
-/// lets each pass over the weights serve that many rows).
-///
-/// `packed`: the layer's weights packed by `nn::packed_conv::pack`, or empty. Where the path
-/// has a packed kernel and the layer can use it, it runs from them (`nn::packed_conv`).
-pub(crate) fn conv2d_relu(
-    layer: &ConvLayer,
-    input: &Input<'_>,
-    packed: &[f32],
-    w: Tensor<'_>,
-    b: Tensor<'_>,
-    patches: &mut [f32],
-    out: &mut [f32],
-) {
-    conv2d_relu_packed(layer, input, packed, w, b, patches, out)
-}
-
 multiversion! { K =>
-    /// [`conv2d_relu`], once per path.
-    fn conv2d_relu_packed(
+    /// `out = relu(conv(input, w) + b)`, `out` `[out_channels, out_side, out_side]`; `patches`
+    /// holds at least `out_side * in * k * k` floats (one output row's patches; a multiple of
+    /// that lets each pass over the weights serve that many rows).
+    ///
+    /// `packed`: the layer's weights packed by `nn::packed_conv::pack`, or empty. Where the
+    /// path has a packed kernel and the layer can use it, it runs from them (`nn::packed_conv`).
+    pub(crate) fn conv2d_relu(
         layer: &ConvLayer,
         input: &Input<'_>,
         packed: &[f32],
@@ -450,45 +437,13 @@ mod tests {
 
     #[test]
     fn packed_conv_matches_the_reference_from_planes_and_from_a_scene_window() {
-        crate::nn::kernel::for_each_path("packed conv", |_| packed_matches_the_reference());
-    }
-
-    fn packed_matches_the_reference() {
-        let mut rng = Rng::seed(12);
-        // 16 channels, no padding: packed on the paths that have the kernel.
+        // 16 channels, no padding: packed on the paths that have the kernel; two output rows'
+        // patches of room (a pass of several rows).
         let layer = ConvLayer::new(3, 16, 4, 2);
-        let image = TestImage::random(&mut rng);
-        let window = image.window();
-        let side = window.side;
-        let chw: Vec<f32> = image
-            .planes()
-            .iter()
-            .map(|&v| v as f32 * (1.0 / 255.0))
-            .collect();
-        let w: Vec<f32> = (0..layer.weight_len())
-            .map(|_| rng.next_f32() - 0.5)
-            .collect();
-        let b: Vec<f32> = (0..16).map(|_| rng.next_f32() - 0.5).collect();
-        let (wb, bb) = (bytes(&w), bytes(&b));
-        let wt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &wb);
-        let bt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &bb);
-        let mut packed = vec![f32::NAN; packed_conv::packed_len(&layer)];
-        packed_conv::pack(&layer, wt, &mut packed);
-        let expected = conv_ref(&layer, &chw, side, &w, &b);
-        let os = layer.out_size(side);
-        // Room for two output rows' patches: a pass of several rows.
-        let mut patches = vec![f32::NAN; 2 * os * 48];
-        for input in [Input::Chw { data: &chw, side }, Input::Hwc(window)] {
-            let mut out = vec![f32::NAN; expected.len()];
-            conv2d_relu(&layer, &input, &packed, wt, bt, &mut patches, &mut out);
-            for (a, e) in out.iter().zip(&expected) {
-                assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "{a} vs {e}");
-            }
-        }
+        crate::nn::kernel::for_each_path("packed conv", |_| matches_the_reference(layer, 12, 2));
     }
 
     fn conv_matches_the_reference() {
-        let mut rng = Rng::seed(11);
         let layer = ConvLayer {
             in_channels: 3,
             out_channels: 5,
@@ -496,7 +451,14 @@ mod tests {
             stride: 2,
             padding: 1,
         };
-        // A 17x17 window over the top-left corner of a 40x30 image.
+        matches_the_reference(layer, 11, 1);
+    }
+
+    /// `layer` (3 input channels; packed where it can be) on a 17x17 window over the top-left
+    /// corner of a 40x30 image, as planes and read in place, against [`conv_ref`]; `rows`
+    /// output rows' patches of scratch.
+    fn matches_the_reference(layer: ConvLayer, seed: u64, rows: usize) {
+        let mut rng = Rng::seed(seed);
         let image = TestImage::random(&mut rng);
         let window = image.window();
         let side = window.side;
@@ -508,16 +470,20 @@ mod tests {
         let w: Vec<f32> = (0..layer.weight_len())
             .map(|_| rng.next_f32() - 0.5)
             .collect();
-        let b: Vec<f32> = (0..5).map(|_| rng.next_f32() - 0.5).collect();
+        let b: Vec<f32> = (0..layer.out_channels)
+            .map(|_| rng.next_f32() - 0.5)
+            .collect();
         let (wb, bb) = (bytes(&w), bytes(&b));
         let wt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &wb);
         let bt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &bb);
+        let mut packed = vec![f32::NAN; packed_conv::packed_len(&layer)];
+        packed_conv::pack(&layer, wt, &mut packed);
         let expected = conv_ref(&layer, &chw, side, &w, &b);
         let os = layer.out_size(side);
-        let mut patches = vec![f32::NAN; os * 48];
+        let mut patches = vec![f32::NAN; rows * os * 48];
         for input in [Input::Chw { data: &chw, side }, Input::Hwc(window)] {
             let mut out = vec![f32::NAN; expected.len()];
-            conv2d_relu(&layer, &input, &[], wt, bt, &mut patches, &mut out);
+            conv2d_relu(&layer, &input, &packed, wt, bt, &mut patches, &mut out);
             for (a, e) in out.iter().zip(&expected) {
                 assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "{a} vs {e}");
             }

@@ -196,6 +196,27 @@ pub(crate) fn for_each_path(what: &str, mut f: impl FnMut(KernelPath)) {
     }
 }
 
+/// In a test: run the generic `fn $suite<K: Kernels>()` once per kernel path this CPU has,
+/// each as that path's [`Kernels`] ([`for_each_path`] says which were skipped).
+#[cfg(test)]
+macro_rules! suite_on_each_path {
+    ($what:expr, $suite:ident) => {
+        $crate::nn::kernel::for_each_path($what, |p| match p {
+            $crate::nn::kernel::KernelPath::Portable => $suite::<$crate::nn::kernel::Portable>(),
+            #[cfg(target_arch = "x86_64")]
+            $crate::nn::kernel::KernelPath::Avx2 => $suite::<$crate::nn::simd::Avx2>(),
+            #[cfg(target_arch = "x86_64")]
+            $crate::nn::kernel::KernelPath::Avx512 => $suite::<$crate::nn::simd::Avx512>(),
+            #[cfg(target_arch = "x86_64")]
+            $crate::nn::kernel::KernelPath::Avx512Vnni => $suite::<$crate::nn::simd::Avx512Vnni>(),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => unreachable!("only the portable path off x86_64"),
+        })
+    };
+}
+#[cfg(test)]
+pub(crate) use suite_on_each_path;
+
 #[cfg(test)]
 mod tests {
     //! The shared kernel suite: every path this CPU has is checked against the scalar
@@ -322,16 +343,6 @@ mod tests {
 
     #[test]
     fn every_kernel_matches_the_scalar_reference_and_the_portable_path() {
-        for_each_path("f32/f16 kernel tests", |p| match p {
-            KernelPath::Portable => suite::<Portable>(),
-            #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx2 => suite::<crate::nn::simd::Avx2>(),
-            #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx512 => suite::<crate::nn::simd::Avx512>(),
-            #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx512Vnni => suite::<crate::nn::simd::Avx512Vnni>(),
-            #[cfg(not(target_arch = "x86_64"))]
-            _ => unreachable!("only the portable path off x86_64"),
-        });
+        suite_on_each_path!("f32/f16 kernel tests", suite);
     }
 }

@@ -38,6 +38,23 @@ pub(crate) struct Taps {
 }
 
 impl Taps {
+    /// `layer`'s taps in `[in, rows, side]` planes (`rows` rows of `side` values each).
+    #[inline(always)]
+    fn planes(layer: &ConvLayer, rows: usize, side: usize) -> Taps {
+        Taps {
+            channels: layer.in_channels,
+            k: layer.kernel,
+            c_stride: rows * side,
+            y_stride: side,
+        }
+    }
+
+    /// `layer`'s taps in one im2col patch (`[in, k, k]`).
+    #[inline(always)]
+    fn patch(layer: &ConvLayer) -> Taps {
+        Taps::planes(layer, layer.kernel, layer.kernel)
+    }
+
     /// The number of taps (`in * k * k`).
     #[inline(always)]
     pub(crate) fn len(&self) -> usize {
@@ -149,12 +166,7 @@ pub(crate) fn conv_relu<E: Elem, K: Kernels>(
     let plane = os * os;
     match *input {
         Input::Chw { data, side } => {
-            let taps = Taps {
-                channels: layer.in_channels,
-                k,
-                c_stride: side * side,
-                y_stride: side,
-            };
+            let taps = Taps::planes(layer, side, side);
             let at = Positions::Grid {
                 os,
                 stride: s,
@@ -179,12 +191,7 @@ pub(crate) fn conv_relu<E: Elem, K: Kernels>(
                     let rows = rows_per_pass.min(os - oy);
                     let in_rows = band_rows(rows);
                     window.band_f32(oy * s, in_rows, patches);
-                    let taps = Taps {
-                        channels: 3,
-                        k,
-                        c_stride: in_rows * side,
-                        y_stride: side,
-                    };
+                    let taps = Taps::planes(layer, in_rows, side);
                     let at = Positions::Grid {
                         os,
                         stride: s,
@@ -216,12 +223,7 @@ fn by_patches<E: Elem, K: Kernels>(
     let k = layer.kernel;
     let kk = layer.in_channels * k * k;
     let rows_per_pass = (patches.len() / (os * kk).max(1)).clamp(1, os.max(1));
-    let taps = Taps {
-        channels: layer.in_channels,
-        k,
-        c_stride: k * k,
-        y_stride: k,
-    };
+    let taps = Taps::patch(layer);
     let mut oy = 0;
     while oy < os {
         let rows = rows_per_pass.min(os - oy);
@@ -345,7 +347,6 @@ fn store<const N: usize>(
 mod tests {
     extern crate std;
     use super::*;
-    use crate::nn::kernel::{KernelPath, Portable, for_each_path};
     use crate::rng::Rng;
     use std::vec::Vec;
 
@@ -382,17 +383,7 @@ mod tests {
 
     #[test]
     fn packed_tiles_match_the_reference_on_every_path() {
-        for_each_path("packed conv tile", |p| match p {
-            KernelPath::Portable => suite::<Portable>(),
-            #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx2 => suite::<crate::nn::simd::Avx2>(),
-            #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx512 => suite::<crate::nn::simd::Avx512>(),
-            #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx512Vnni => suite::<crate::nn::simd::Avx512Vnni>(),
-            #[cfg(not(target_arch = "x86_64"))]
-            _ => unreachable!("only the portable path off x86_64"),
-        });
+        crate::nn::kernel::suite_on_each_path!("packed conv tile", suite);
     }
 
     #[test]

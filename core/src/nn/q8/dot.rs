@@ -669,18 +669,7 @@ mod tests {
 
     #[test]
     fn every_path_equals_the_scalar_reference_for_every_length_and_tile() {
-        use crate::nn::kernel::{Portable, for_each_path};
-        for_each_path("q8 dot tests", |p| match p {
-            KernelPath::Portable => suite::<Portable>(),
-            #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx2 => suite::<crate::nn::simd::Avx2>(),
-            #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx512 => suite::<crate::nn::simd::Avx512>(),
-            #[cfg(target_arch = "x86_64")]
-            KernelPath::Avx512Vnni => suite::<crate::nn::simd::Avx512Vnni>(),
-            #[cfg(not(target_arch = "x86_64"))]
-            _ => unreachable!("only the portable path off x86_64"),
-        });
+        crate::nn::kernel::suite_on_each_path!("q8 dot tests", suite);
     }
 
     /// `K`'s kernels and the dispatching ones (on the path `for_each_path` chose) against the
