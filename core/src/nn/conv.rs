@@ -202,15 +202,14 @@ multiversion! { K =>
         patches: &mut [f32],
         out: &mut [f32],
     ) {
-        let (wb, bb) = (w.bytes(), b.bytes());
         if K::PACKED_CONV && packed_conv::applies(layer) && packed.len() == layer.weight_len() {
             with_elem!(w.dtype(), E => {
-                packed_conv::conv_relu::<E, K>(layer, input, packed, bb, patches, out)
+                packed_conv::conv_relu::<E, K>(layer, input, packed, b.bytes(), patches, out)
             })
         } else {
-            with_elem!(w.dtype(), E => {
-                conv_e::<E, K>(layer, input, wb, bb, Epilogue::Relu, patches, out)
-            })
+            // Through `conv2d`, not a copy of its body: one copy of the im2col layer per path
+            // (a second cost the Cortex-M4F firmware 17 KB of flash).
+            conv2d(layer, input, w, b, Epilogue::Relu, patches, out)
         }
     }
 }
