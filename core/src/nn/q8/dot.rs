@@ -361,12 +361,51 @@ pub(crate) mod avx2 {
     /// Elements per block: one 256-bit vector of `i16`.
     const V: usize = 16;
 
+    /// The sum of the 8 lanes (wrapping, so in any order the same bits): halves, then pairs.
     #[inline(always)]
     fn hsum(v: __m256i) -> i32 {
-        let mut lanes = [0i32; 8];
-        // SAFETY: `lanes` is 32 writable bytes; the store is unaligned.
-        unsafe { _mm256_storeu_si256(lanes.as_mut_ptr() as *mut __m256i, v) };
-        lanes.iter().fold(0i32, |s, &l| s.wrapping_add(l))
+        // SAFETY: register-only AVX2 / SSE2 operations.
+        unsafe {
+            let s = _mm_add_epi32(_mm256_castsi256_si128(v), _mm256_extracti128_si256::<1>(v));
+            let s = _mm_add_epi32(s, _mm_shuffle_epi32::<0b01_00_11_10>(s));
+            let s = _mm_add_epi32(s, _mm_shuffle_epi32::<0b10_11_00_01>(s));
+            _mm_cvtsi128_si32(s)
+        }
+    }
+
+    /// The lane sums of four vectors at once (`vphaddd`), as [`hsum`] of each gives them.
+    #[inline(always)]
+    fn hsum4(v: [__m256i; 4]) -> [i32; 4] {
+        let mut out = [0i32; 4];
+        // SAFETY: register-only AVX2 / SSE2 operations; `out` is 16 writable bytes.
+        unsafe {
+            let ab = _mm256_hadd_epi32(v[0], v[1]);
+            let cd = _mm256_hadd_epi32(v[2], v[3]);
+            let abcd = _mm256_hadd_epi32(ab, cd);
+            let s = _mm_add_epi32(
+                _mm256_castsi256_si128(abcd),
+                _mm256_extracti128_si256::<1>(abcd),
+            );
+            _mm_storeu_si128(out.as_mut_ptr() as *mut __m128i, s);
+        }
+        out
+    }
+
+    /// [`hsum`] of every vector, four at a time by [`hsum4`].
+    #[inline(always)]
+    fn hsums<const N: usize>(v: &[__m256i; N]) -> [i32; N] {
+        let mut out = [0i32; N];
+        let mut n = 0;
+        while n + 4 <= N {
+            let s = hsum4([v[n], v[n + 1], v[n + 2], v[n + 3]]);
+            out[n..n + 4].copy_from_slice(&s);
+            n += 4;
+        }
+        while n < N {
+            out[n] = hsum(v[n]);
+            n += 1;
+        }
+        out
     }
 
     #[inline(always)]
@@ -392,9 +431,8 @@ pub(crate) mod avx2 {
             }
             i += V;
         }
-        let mut out = [0i32; R];
+        let mut out = hsums(&acc);
         for r in 0..R {
-            out[r] = hsum(acc[r]);
             for k in whole..len {
                 out[r] += w[r][k] as i32 * x[k] as i32;
             }
@@ -459,9 +497,7 @@ pub(crate) mod avx2 {
         }
         let mut out = [[0i32; NR]; R];
         for m in 0..R {
-            for n in 0..NR {
-                out[m][n] = hsum(acc[m][n]);
-            }
+            out[m] = hsums(&acc[m]);
         }
         out
     }
