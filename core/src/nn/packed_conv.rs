@@ -12,9 +12,10 @@
 //! whatever its place in a tile.
 //!
 //! Used for the observation encoder's layers that have no padding and a multiple of 16 output
-//! channels (`small`'s three, `tiny`'s second), on the paths whose [`Kernels::PACKED_CONV`] is set (AVX2; the
-//! AVX-512 paths keep `nn::conv`'s 16-lane tiles, not measured against this). The context
-//! encoder, which runs once per episode, stays on `nn::conv` and takes no packed copy.
+//! channels (`small`'s three, `tiny`'s second), on the paths whose [`Kernels::PACKED_CONV`] is
+//! set (AVX2; the AVX-512 paths keep `nn::conv`'s 16-lane tiles, not measured against this).
+//! The context encoder, which runs once per episode, stays on `nn::conv` and takes no packed
+//! copy.
 
 use super::activation::relu;
 use super::conv::fill_patches;
