@@ -25,7 +25,7 @@ pub(crate) type Input<'a> = input::Input<'a, f32>;
 /// Write the patches of output row `oy` into `patches` (`[out_side, in * k * k]`). Inlined
 /// into each path's copy of the layer, so that its copies vectorize with that path's registers.
 #[inline(always)]
-pub(crate) fn fill_patches(
+fn fill_patches(
     layer: &ConvLayer,
     input: &Input<'_>,
     oy: usize,
@@ -202,7 +202,7 @@ multiversion! { K =>
         patches: &mut [f32],
         out: &mut [f32],
     ) {
-        if K::PACKED_CONV && packed_conv::applies(layer) && packed.len() == layer.weight_len() {
+        if K::PACKED_CONV && packed_conv::runs(layer, input, packed, patches.len()) {
             with_elem!(w.dtype(), E => {
                 packed_conv::conv_relu::<E, K>(layer, input, packed, b.bytes(), patches, out)
             })

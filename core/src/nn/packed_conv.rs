@@ -18,7 +18,6 @@
 //! copy.
 
 use super::activation::relu;
-use super::conv::fill_patches;
 use super::elem::Elem;
 use super::input::Input;
 use super::kernel::Kernels;
@@ -48,12 +47,6 @@ impl Taps {
             c_stride: rows * side,
             y_stride: side,
         }
-    }
-
-    /// `layer`'s taps in one im2col patch (`[in, k, k]`).
-    #[inline(always)]
-    fn patch(layer: &ConvLayer) -> Taps {
-        Taps::planes(layer, layer.kernel, layer.kernel)
     }
 
     /// The number of taps (`in * k * k`).
@@ -151,8 +144,28 @@ pub(crate) fn tile_ref<const NR: usize>(
     out
 }
 
-/// `out = relu(conv(input, w) + b)` from `packed` (`pack`ed `w`), `b` of element type `E`;
-/// `patches` as `nn::conv` takes it (used for a `u8` input only).
+/// Whether [`conv_relu`] runs `layer` on `input` from `packed` with `patches` floats of
+/// scratch: `packed` holds the layer's packed weights, and a `u8` input (3 channels) has room
+/// for the converted rows of at least one output row. Otherwise `nn::conv`'s im2col layer runs.
+#[inline(always)]
+pub(crate) fn runs(
+    layer: &ConvLayer,
+    input: &Input<'_, f32>,
+    packed: &[f32],
+    patches: usize,
+) -> bool {
+    applies(layer)
+        && packed.len() == layer.weight_len()
+        && match *input {
+            Input::Chw { .. } => true,
+            Input::Hwc(window) => {
+                layer.in_channels == 3 && 3 * layer.kernel * window.side <= patches
+            }
+        }
+}
+
+/// `out = relu(conv(input, w) + b)` from `packed` (`pack`ed `w`), `b` of element type `E`,
+/// where [`runs`] says so; `patches` is `nn::conv`'s scratch, used for a `u8` input only.
 #[inline(always)]
 pub(crate) fn conv_relu<E: Elem, K: Kernels>(
     layer: &ConvLayer,
@@ -168,96 +181,56 @@ pub(crate) fn conv_relu<E: Elem, K: Kernels>(
     match *input {
         Input::Chw { data, side } => {
             let taps = Taps::planes(layer, side, side);
-            let at = Positions::Grid {
+            let at = Grid {
                 os,
                 stride: s,
                 side,
             };
             run::<E, K>(packed, b, data, taps, at, 0, plane, plane, out);
         }
-        Input::Hwc(window) if layer.in_channels == 3 => {
+        Input::Hwc(window) => {
             // The first layer: bands of its `u8` input as f32 planes, as many output rows at
             // a time as `patches` holds the input rows of (each input row is converted
-            // `k / s` times, not `(k / s)^2` as by patches); else patches below.
+            // `k / s` times, not `(k / s)^2` as by im2col patches).
             let side = window.side;
+            let at = Grid {
+                os,
+                stride: s,
+                side,
+            };
             let band_rows = |r: usize| (r.max(1) - 1) * s + k;
             let fits = |r: usize| 3 * band_rows(r) * side <= patches.len();
-            if fits(1) {
-                let mut rows_per_pass = 1;
-                while rows_per_pass < os && fits(rows_per_pass + 1) {
-                    rows_per_pass += 1;
-                }
-                let mut oy = 0;
-                while oy < os {
-                    let rows = rows_per_pass.min(os - oy);
-                    let in_rows = band_rows(rows);
-                    window.band_f32(oy * s, in_rows, patches);
-                    let taps = Taps::planes(layer, in_rows, side);
-                    let at = Positions::Grid {
-                        os,
-                        stride: s,
-                        side,
-                    };
-                    let band = &patches[..3 * in_rows * side];
-                    run::<E, K>(packed, b, band, taps, at, oy * os, rows * os, plane, out);
-                    oy += rows;
-                }
-            } else {
-                by_patches::<E, K>(layer, input, packed, b, patches, out);
+            let mut rows_per_pass = 1;
+            while rows_per_pass < os && fits(rows_per_pass + 1) {
+                rows_per_pass += 1;
+            }
+            let mut oy = 0;
+            while oy < os {
+                let rows = rows_per_pass.min(os - oy);
+                let in_rows = band_rows(rows);
+                window.band_f32(oy * s, in_rows, patches);
+                let taps = Taps::planes(layer, in_rows, side);
+                let band = &patches[..3 * in_rows * side];
+                run::<E, K>(packed, b, band, taps, at, oy * os, rows * os, plane, out);
+                oy += rows;
             }
         }
-        Input::Hwc(_) => by_patches::<E, K>(layer, input, packed, b, patches, out),
     }
 }
 
-/// A `u8` input read through im2col rows (`nn::conv`'s), as many as `patches` holds.
-#[inline(always)]
-fn by_patches<E: Elem, K: Kernels>(
-    layer: &ConvLayer,
-    input: &Input<'_, f32>,
-    packed: &[f32],
-    b: &[u8],
-    patches: &mut [f32],
-    out: &mut [f32],
-) {
-    let os = layer.out_size(input.side());
-    let k = layer.kernel;
-    let kk = layer.in_channels * k * k;
-    let rows_per_pass = (patches.len() / (os * kk).max(1)).clamp(1, os.max(1));
-    let taps = Taps::patch(layer);
-    let mut oy = 0;
-    while oy < os {
-        let rows = rows_per_pass.min(os - oy);
-        let group = &mut patches[..rows * os * kk];
-        for (r, row) in group.chunks_exact_mut(os * kk).enumerate() {
-            fill_patches(layer, input, oy + r, os, row);
-        }
-        let at = Positions::Rows { kk };
-        run::<E, K>(packed, b, group, taps, at, oy * os, rows * os, os * os, out);
-        oy += rows;
-    }
-}
-
-/// Where each output position's taps start in the input.
+/// Where each output position's taps start in f32 planes of side `side`: position `p` of an
+/// `os x os` output at `stride`.
 #[derive(Clone, Copy)]
-enum Positions {
-    /// f32 planes of side `side`; position `p` of an `os x os` output at `stride`.
-    Grid {
-        os: usize,
-        stride: usize,
-        side: usize,
-    },
-    /// im2col rows of `kk` values, one per position.
-    Rows { kk: usize },
+struct Grid {
+    os: usize,
+    stride: usize,
+    side: usize,
 }
 
-impl Positions {
+impl Grid {
     #[inline(always)]
     fn base(self, p: usize) -> usize {
-        match self {
-            Positions::Grid { os, stride, side } => (p / os) * stride * side + (p % os) * stride,
-            Positions::Rows { kk } => p * kk,
-        }
+        (p / self.os) * self.stride * self.side + (p % self.os) * self.stride
     }
 }
 
@@ -274,7 +247,7 @@ fn run<E: Elem, K: Kernels>(
     b: &[u8],
     x: &[f32],
     taps: Taps,
-    at: Positions,
+    at: Grid,
     first: usize,
     positions: usize,
     plane: usize,
@@ -311,7 +284,7 @@ fn tile<K: Kernels, const N: usize>(
     w: &[f32],
     x: &[f32],
     taps: Taps,
-    at: Positions,
+    at: Grid,
     bias: &[f32; LANES],
     o0: usize,
     (first, p): (usize, usize),
