@@ -241,6 +241,22 @@ impl ContextLearner {
         }
     }
 
+    /// The same context source with its modules on `device` (see `Learner::fork`).
+    pub fn fork(self, device: &Device) -> Self {
+        match self {
+            ContextLearner::Dino(mut d) => {
+                d.student = d.student.fork(device);
+                d.teacher = d.teacher.fork(device);
+                ContextLearner::Dino(d)
+            }
+            ContextLearner::Oracle { embed, optim } => ContextLearner::Oracle {
+                embed: embed.fork(device),
+                optim,
+            },
+            other => other,
+        }
+    }
+
     /// The inference copy for rollouts and evaluations.
     pub fn inference(&self, cfg: &TrainConfig) -> InferenceContext {
         match self {

@@ -1223,6 +1223,19 @@ impl Learner {
             .or_else(|| prefixed("target", first_non_finite(&self.target)))
             .or_else(|| prefixed("context", self.context.first_non_finite()))
     }
+
+    /// The same learner on `device` (an autodiff device): every module's values moved there.
+    /// The optimizers' moments follow their parameters at the next step (burn's
+    /// `ModuleOptimizer` migrates each state to its gradient's device). For comparing devices
+    /// from one set of weights: each device's RNG draws other initial weights.
+    pub fn fork(self, device: &Device) -> Learner {
+        Learner {
+            agent: self.agent.fork(device),
+            target: self.target.fork(device),
+            optim: self.optim,
+            context: self.context.fork(device),
+        }
+    }
 }
 
 fn record_bytes<M: Module>(m: &M) -> Result<Vec<u8>, TrainError> {
