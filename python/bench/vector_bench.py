@@ -2,7 +2,11 @@
 pure-numpy implementation of the same rules, at 1, 16 and 64 envs, from one run (a benchmark
 script, not a test). Random actions, observations written every step, next-step autoreset.
 
-    python3 python/bench/vector_bench.py [--seconds 2]
+    python3 python/bench/vector_bench.py [--seconds 2] [--task T]
+
+`--task T` runs every env on one task (`MultiFoE-T{T}-v0`): one 2.9 MB scene, which stays in
+the L3 cache, against the 58 MB of all 20 scenes, which do not; the gap between the two is the
+cost of reading the glimpses from memory (see `cargo bench -p cawm-core --bench glimpse`).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ class NumpyMultiFoE:
     fancy indexing into zero-padded scenes, the exact integer hit test by the separating-axis
     theorem on doubled coordinates, next-step autoreset."""
 
-    def __init__(self, num_envs: int, seed: int = 0):
+    def __init__(self, num_envs: int, seed: int = 0, task: int | None = None):
         tasks = multifoe.Tasks.shipped()
         self.n = num_envs
         self.targets = np.array(tasks.targets, np.int64)
@@ -36,6 +40,7 @@ class NumpyMultiFoE:
         self.row = np.zeros(num_envs, np.int64)
         self.steps = np.zeros(num_envs, np.int64)
         self.ended = np.zeros(num_envs, bool)
+        self.fixed_task = task
 
     def _obs(self):
         x0 = (2 * self.col + 1) * 1200 // 66 - 42 + 84
@@ -46,7 +51,8 @@ class NumpyMultiFoE:
 
     def _reset(self, mask):
         k = int(mask.sum())
-        self.task[mask] = self.rng.integers(0, len(self.targets), k)
+        drawn = self.rng.integers(0, len(self.targets), k)
+        self.task[mask] = drawn if self.fixed_task is None else self.fixed_task
         cells = self.rng.integers(0, 33 * 22, k)
         self.col[mask], self.row[mask] = cells % 33, cells // 33
         self.steps[mask] = 0
@@ -126,24 +132,27 @@ def cpu_name():
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=3.0, help="time per measurement")
+    p.add_argument("--task", type=int, default=None, help="one task for every env (default: all 20)")
     args = p.parse_args()
-    print(f"CPU: {cpu_name()}; Python {platform.python_version()}; numpy {np.__version__}")
+    task = args.task
+    print(f"CPU: {cpu_name()}; Python {platform.python_version()}; numpy {np.__version__}; "
+          f"tasks: {'all 20' if task is None else task}")
     check_numpy_rules()
     print(f"{'envs':>5} {'threads':>7} {'VectorEnv':>12} {'1 thread':>12} {'SyncVectorEnv':>14} {'numpy':>12} "
           f"{'vs 1 thr':>8} {'vs Sync':>8} {'vs numpy':>9}")
     for n in (1, 16, 64):
         actions = np.random.default_rng(0).integers(0, 81, (256, n))
-        vec = multifoe.VectorEnv(n)  # threads left to the env (one per core, >= 16 envs each)
+        vec = multifoe.VectorEnv(n, task=task)  # threads left to the env (one per core, >= 16 envs each)
         vec.reset(seed=0)
         native = rate(vec.step, actions, args.seconds)
-        one = multifoe.VectorEnv(n, threads=1)
+        one = multifoe.VectorEnv(n, task=task, threads=1)
         one.reset(seed=0)
         single = rate(one.step, actions, args.seconds)
-        sync = SyncVectorEnv([lambda: multifoe.MultiFoEEnv() for _ in range(n)],
+        sync = SyncVectorEnv([lambda: multifoe.MultiFoEEnv(task=task) for _ in range(n)],
                              autoreset_mode=AutoresetMode.NEXT_STEP, copy=False)
         sync.reset(seed=0)
         synced = rate(sync.step, actions[:32], args.seconds)
-        ref = NumpyMultiFoE(n)
+        ref = NumpyMultiFoE(n, task=task)
         ref.reset()
         nump = rate(ref.step, actions, args.seconds)
         print(f"{n:>5} {vec.threads:>7} {native:>12,.0f} {single:>12,.0f} {synced:>14,.0f} {nump:>12,.0f} "
