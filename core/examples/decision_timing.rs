@@ -8,7 +8,7 @@
 //!
 //! `--random-small FILE` first writes the core tests' pseudo-random `small` `byol` weights
 //! (seed 1) to `FILE` and uses them (`--weights` is then not needed), in f32 or, after
-//! `--precision f16`, in f16.
+//! `--precision f16` or `--precision q8`, in that precision.
 //!
 //! `--glimpses` holds `N` observations of `OBS_LEN` bytes (84x84 RGB, HWC), back to back. One
 //! episode (no context: a `byol` file) runs through them in order, each decision's previous
@@ -30,7 +30,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-const USAGE: &str = "usage: decision_timing (--weights FILE | [--precision f32|f16] \
+const USAGE: &str = "usage: decision_timing (--weights FILE | [--precision f32|f16|q8] \
                      --random-small FILE) --glimpses FILE [--logits-out FILE] [--runs N]";
 
 fn main() -> ExitCode {
@@ -53,7 +53,10 @@ fn run(args: Vec<String>) -> Result<(), String> {
             "--weights" => weights = Some(PathBuf::from(v)),
             "--random-small" => {
                 let arch = ModelArch::new(Preset::Small, Variant::Byol);
-                let file = common::valid_file(&arch, precision, 1);
+                let file = match precision {
+                    Precision::Q8 => common::q8::q8_file(&arch, 1),
+                    p => common::valid_file(&arch, p, 1),
+                };
                 let path = PathBuf::from(v);
                 std::fs::write(&path, file).map_err(|e| format!("{}: {e}", path.display()))?;
                 weights = Some(path);
@@ -62,9 +65,10 @@ fn run(args: Vec<String>) -> Result<(), String> {
                 precision = match v.as_str() {
                     "f32" => Precision::F32,
                     "f16" => Precision::F16,
+                    "q8" => Precision::Q8,
                     _ => {
                         return Err(format!(
-                            "--precision: '{v}' (f32 or f16; before --random-small)"
+                            "--precision: '{v}' (f32, f16 or q8; before --random-small)"
                         ));
                     }
                 }

@@ -70,6 +70,7 @@ use crate::nn::lstm::lstm_cell;
 use crate::nn::norm::{layer_norm, normalize};
 use crate::nn::packed_conv;
 use crate::nn::pool::global_avg_pool;
+use crate::nn::q8::packed_conv as q8_packed_conv;
 use crate::nn::resnet::{Float, resnet18};
 use crate::rng::Rng;
 use crate::weights::q8::LOGIT_FRAC_BITS;
@@ -121,7 +122,10 @@ impl<'w, 'ws> Agent<'w, 'ws> {
     /// (`nn::packed_conv`), once: an f32 or f16 file on x86_64 (elsewhere the region is empty).
     fn pack(&mut self) {
         let l = self.layout;
-        if self.q8.is_some() || l.total == l.packed {
+        if let Some(q) = self.q8 {
+            return self.pack_q8(&q);
+        }
+        if l.total == l.packed {
             return;
         }
         if let EncoderArch::Conv { convs, .. } = self.weights.arch().encoder {
@@ -130,6 +134,25 @@ impl<'w, 'ws> Agent<'w, 'ws> {
                 let (this, rest) = dst.split_at_mut(packed_conv::packed_len(layer));
                 packed_conv::pack(layer, t.w, this);
                 dst = rest;
+            }
+        }
+    }
+
+    /// [`Agent::pack`] for a q8 file (`nn::q8::packed_conv`; x86_64 only, else no region).
+    fn pack_q8(&mut self, q: &Q8Layout) {
+        if q.pairs == q.packed {
+            return;
+        }
+        let arch = *self.weights.arch();
+        if let EncoderArch::Conv { convs, .. } = arch.encoder {
+            let words: &mut [i32] = bytemuck::cast_slice_mut(&mut self.ws[q.packed..q.pairs]);
+            let mut dst: &mut [i16] = bytemuck::cast_slice_mut(words);
+            let mut side = arch.obs_size;
+            for (layer, t) in convs.layers().iter().zip(&self.weights.convs) {
+                let (this, rest) = dst.split_at_mut(q8_packed_conv::packed_len(layer, side));
+                q8_packed_conv::pack(layer, side, crate::nn::q8::as_i8(t.w.bytes()), this);
+                dst = rest;
+                side = layer.out_size(side);
             }
         }
     }

@@ -5,7 +5,9 @@
 //! convolutions, of odd-numbered ones (first the glimpse as CHW planes), one block of convolution weights widened to `i16`, the `i16`
 //! scratch (the im2col patches of one output row, then the fc and LSTM inputs widened), the fc output
 //! (`i32`), the LSTM input `x = [z, e(a), c_task]` (`i8`), `h` (`i16`, Q15), `c` (`i32`, Q15), the
-//! gates (`i32`, Q12) and the 81 logits (`i32`, Q16). Every region starts on a word.
+//! gates (`i32`, Q12), the 81 logits (`i32`, Q16) and, on x86_64, the observation encoder's
+//! convolution weights packed for `nn::q8::packed_conv` (`i16`, written once by `Agent::new`)
+//! and a packed layer's input widened to pairs of `i16` (`u32`). Every region starts on a word.
 
 use super::regions::{conv_regions, max, resnet_regions};
 use crate::model::{ContextEncoderArch, ConvStack, EncoderArch, ModelArch};
@@ -15,6 +17,7 @@ use crate::nn::q8::conv::{Input as Q8Input, MR, conv2d_relu_q8, window_to_chw};
 use crate::nn::q8::linear::linear_q8;
 use crate::nn::q8::lstm::lstm_cell_q8;
 use crate::nn::q8::norm::layer_norm_q8;
+use crate::nn::q8::packed_conv;
 use crate::nn::q8::resnet::Q8;
 use crate::nn::q8::{plane_sums, requant, requant_row};
 use crate::nn::resnet::resnet18;
@@ -35,6 +38,10 @@ pub(crate) struct Q8Layout {
     pub(crate) c: usize,
     pub(crate) gates: usize,
     pub(crate) logits: usize,
+    /// Packed convolution weights (`i16`; empty off x86_64 and for ResNet encoders).
+    pub(crate) packed: usize,
+    /// A packed layer's input widened to pairs of `i16` (`u32`).
+    pub(crate) pairs: usize,
     pub(crate) total: usize,
 }
 
@@ -76,6 +83,12 @@ impl Q8Layout {
         let c = h + words(2 * hidden);
         let gates = c + hidden;
         let logits = gates + 4 * hidden;
+        let packed = logits + arch.num_actions;
+        let (packed_len, pairs_len) = match arch.encoder {
+            EncoderArch::Conv { convs, .. } => packed_conv::stack_lens(&convs, arch.obs_size),
+            EncoderArch::ResNet18(_) => (0, 0),
+        };
+        let pairs = packed + words(2 * packed_len);
         Q8Layout {
             odd: odd_at,
             wide: wide_at,
@@ -86,7 +99,9 @@ impl Q8Layout {
             c,
             gates,
             logits,
-            total: logits + arch.num_actions,
+            packed,
+            pairs,
+            total: pairs + pairs_len,
         }
     }
 }
@@ -180,6 +195,7 @@ pub(crate) fn infer_context(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, input
                 arch.obs_size,
                 (&mut *even, &mut *odd),
                 (&mut *wide, &mut *patches),
+                (&[], &mut []),
             );
             let side = convs.out_size(arch.obs_size);
             let n = side * side;
@@ -215,7 +231,10 @@ pub(crate) fn infer_context(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, input
 
 /// The convolutions `convs` (tensors `t`, requantization `rq`) on a glimpse, ping-ponging
 /// between the `u8` regions `even` and `odd` (the glimpse's CHW planes first go to `odd`);
-/// returns whether the last output is in `even`. `scratch` is `(wide, patches)`.
+/// returns whether the last output is in `even`. `scratch` is `(wide, patches)`; `packed`
+/// the layers' packed weights one after another (`Agent::new`) and the scratch of their
+/// widened input, or empty.
+#[allow(clippy::too_many_arguments)]
 fn conv_stack_q8(
     convs: &ConvStack,
     t: &[ConvTensors<'_>],
@@ -224,37 +243,44 @@ fn conv_stack_q8(
     obs_size: usize,
     (even, odd): (&mut [u8], &mut [u8]),
     (wide, patches): (&mut [i16], &mut [i16]),
+    (mut packed, pairs): (&[i16], &mut [u32]),
 ) -> bool {
-    // The glimpse as CHW planes in the odd region (free until the second convolution).
-    if let Input::Hwc(window) = input {
-        window_to_chw(window, odd);
-    }
-    let channels = convs.layer(0).in_channels;
     let mut side = obs_size;
     for (i, layer) in convs.layers().iter().enumerate() {
         let (t, rq) = (&t[i], rq[i].bytes());
         let os = layer.out_size(side);
         let out_len = layer.out_channels * os * os;
         let (wb, bb) = (t.w.bytes(), t.b.bytes());
+        let n = packed_conv::packed_len(layer, side).min(packed.len());
+        let (p, rest) = packed.split_at(n);
+        packed = rest;
         if i == 0 {
-            let (planes, _) = odd.split_at(channels * side * side);
-            let first = Q8Input::Chw { data: planes, side };
-            conv2d_relu_q8(
-                layer,
-                &first,
-                wb,
-                bb,
-                rq,
-                wide,
-                patches,
-                &mut even[..out_len],
-            );
-        } else if i % 2 == 1 {
-            let src = Q8Input::Chw { data: even, side };
-            conv2d_relu_q8(layer, &src, wb, bb, rq, wide, patches, &mut odd[..out_len]);
+            // The packed layer widens the glimpse itself; the im2col one reads it as CHW
+            // planes in the odd region (free until the second convolution).
+            let dst = &mut even[..out_len];
+            if packed_conv::conv_relu(layer, &q8_input(input), p, bb, rq, pairs, dst) {
+                side = os;
+                continue;
+            }
+            let channels = layer.in_channels;
+            if let Input::Hwc(window) = input {
+                window_to_chw(window, odd);
+            }
+            let first = Q8Input::Chw {
+                data: &odd[..channels * side * side],
+                side,
+            };
+            conv2d_relu_q8(layer, &first, wb, bb, rq, wide, patches, dst);
         } else {
-            let src = Q8Input::Chw { data: odd, side };
-            conv2d_relu_q8(layer, &src, wb, bb, rq, wide, patches, &mut even[..out_len]);
+            let (src, dst): (&[u8], &mut [u8]) = if i % 2 == 1 {
+                (&*even, &mut odd[..out_len])
+            } else {
+                (&*odd, &mut even[..out_len])
+            };
+            let src = Q8Input::Chw { data: src, side };
+            if !packed_conv::conv_relu(layer, &src, p, bb, rq, pairs, dst) {
+                conv2d_relu_q8(layer, &src, wb, bb, rq, wide, patches, dst);
+            }
         }
         side = os;
     }
@@ -272,7 +298,7 @@ fn q8_input<'a>(input: &Input<'a>) -> Q8Input<'a> {
 
 /// The Q16 logits of the last decision.
 pub(crate) fn logits<'a>(ws: &'a [f32], l: &Q8Layout) -> &'a [i32] {
-    &as_words_ref(ws)[l.logits..l.total]
+    &as_words_ref(ws)[l.logits..l.packed]
 }
 
 /// `(h, c)` in Q15.
@@ -313,7 +339,11 @@ pub(crate) fn forward(
     let (x, rest) = rest.split_at_mut(l.h - l.x);
     let (h, rest) = rest.split_at_mut(l.c - l.h);
     let (c, rest) = rest.split_at_mut(l.gates - l.c);
-    let (gates, logits) = rest.split_at_mut(l.logits - l.gates);
+    let (gates, rest) = rest.split_at_mut(l.logits - l.gates);
+    let (logits, rest) = rest.split_at_mut(l.packed - l.logits);
+    let (packed, pairs) = rest.split_at_mut(l.pairs - l.packed);
+    let packed: &[i16] = bytemuck::cast_slice(packed);
+    let pairs: &mut [u32] = bytemuck::cast_slice_mut(pairs);
     let even: &mut [u8] = bytemuck::cast_slice_mut(even);
     let odd: &mut [u8] = bytemuck::cast_slice_mut(odd);
     let wide: &mut [i16] = bytemuck::cast_slice_mut(wide);
@@ -335,6 +365,7 @@ pub(crate) fn forward(
                 arch.obs_size,
                 (&mut *even, &mut *odd),
                 (&mut *wide, &mut *patches),
+                (packed, pairs),
             );
             let flat_len = convs.flat_dim(arch.obs_size);
             let flat = if out_even {

@@ -5,7 +5,7 @@
 //! | path | lanes | tile (conv) | reduction |
 //! |------|------:|-------------|-----------|
 //! | `avx512`, `avx512vnni` | 16 | 4 x 4 | FMA, then a fixed tree (16 at once) |
-//! | `avx2` | 8 | 4 x 3; packed layers 16 channels x 6 (`nn::packed_conv`) | FMA, then a fixed tree; packed: none (FMA in tap order) |
+//! | `avx2` | 8 | 4 x 3; packed layers 16 channels x 6 (`nn::packed_conv`, q8 `nn::q8::packed_conv`) | FMA, then a fixed tree; packed: none (FMA in tap order; q8 `vpmaddwd`, exact) |
 //! | `portable` | 8 / 16 | 4 x 4 | mul + add, pairwise |
 //!
 //! A plain build runs the best path of the CPU it runs on (`nn::kernel_path`); no
@@ -69,6 +69,19 @@ pub(crate) trait Kernels {
         taps: Taps,
     ) -> [[f32; LANES]; NR] {
         super::packed_conv::tile_ref(w, x, bases, taps)
+    }
+    /// The q8 packed tile (`nn::q8::packed_conv`): 16 output channels (`w` packed
+    /// `[tap pairs][16][2]` `i16`) at `NR` positions of channel-pair words `x`, exact `i32`
+    /// sums. The default is the scalar reference, for paths that do not set
+    /// [`Kernels::PACKED_CONV`].
+    #[inline(always)]
+    fn packed_tile_q8<const NR: usize>(
+        w: &[i16],
+        x: &[u32],
+        bases: [usize; NR],
+        taps: Taps,
+    ) -> [[i32; LANES]; NR] {
+        super::q8::packed_conv::tile_ref(w, x, bases, taps)
     }
 }
 

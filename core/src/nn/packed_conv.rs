@@ -28,11 +28,13 @@ use crate::weights::Tensor;
 pub(crate) const LANES: usize = 16;
 
 /// How the taps of one output's receptive field sit in its input: `channels` planes
-/// `c_stride` apart, `k` rows `y_stride` apart, `k` consecutive values per row.
+/// `c_stride` apart, `k` rows `y_stride` apart, `cols` consecutive values per row (`k` here;
+/// the q8 kernel's column pairs hold two taps per value: `k / 2`).
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Taps {
     pub(crate) channels: usize,
     pub(crate) k: usize,
+    pub(crate) cols: usize,
     pub(crate) c_stride: usize,
     pub(crate) y_stride: usize,
 }
@@ -44,15 +46,16 @@ impl Taps {
         Taps {
             channels: layer.in_channels,
             k: layer.kernel,
+            cols: layer.kernel,
             c_stride: rows * side,
             y_stride: side,
         }
     }
 
-    /// The number of taps (`in * k * k`).
+    /// The number of taps (`in * k * k`; values read per output).
     #[inline(always)]
-    pub(crate) fn len(&self) -> usize {
-        self.channels * self.k * self.k
+    pub(crate) const fn len(&self) -> usize {
+        self.channels * self.k * self.cols
     }
 
     /// One past the largest offset of a tap from its output's base (0 without taps).
@@ -62,7 +65,7 @@ impl Taps {
         if self.len() == 0 {
             return 0;
         }
-        (self.channels - 1) * self.c_stride + (self.k - 1) * self.y_stride + self.k
+        (self.channels - 1) * self.c_stride + (self.k - 1) * self.y_stride + self.cols
     }
 }
 
@@ -128,7 +131,7 @@ pub(crate) fn tile_ref<const NR: usize>(
     let mut tap = 0;
     for c in 0..t.channels {
         for ky in 0..t.k {
-            for kx in 0..t.k {
+            for kx in 0..t.cols {
                 let off = c * t.c_stride + ky * t.y_stride + kx;
                 let wt = &w[tap * LANES..(tap + 1) * LANES];
                 for n in 0..NR {
@@ -330,6 +333,7 @@ mod tests {
         let t = Taps {
             channels: 3,
             k: 3,
+            cols: 3,
             c_stride: 81,
             y_stride: 9,
         };

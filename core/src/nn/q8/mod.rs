@@ -11,6 +11,7 @@ pub(crate) mod linear;
 pub(crate) mod lstm;
 pub(crate) mod lut;
 pub(crate) mod norm;
+pub(crate) mod packed_conv;
 pub(crate) mod resnet;
 
 /// `round(v / 2^shift)`, halves away from zero (`1 <= shift <= 62`, `|v| < 2^63`).

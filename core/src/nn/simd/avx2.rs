@@ -114,7 +114,7 @@ pub(crate) fn packed_tile<const NR: usize>(
         for c in 0..t.channels {
             for ky in 0..t.k {
                 let row = c * t.c_stride + ky * t.y_stride;
-                for kx in 0..t.k {
+                for kx in 0..t.cols {
                     let off = row + kx;
                     let w0 = _mm256_loadu_ps(wp);
                     let w1 = _mm256_loadu_ps(wp.add(8));
@@ -130,6 +130,62 @@ pub(crate) fn packed_tile<const NR: usize>(
         for n in 0..NR {
             _mm256_storeu_ps(out[n].as_mut_ptr(), a0[n]);
             _mm256_storeu_ps(out[n].as_mut_ptr().add(8), a1[n]);
+        }
+    }
+    out
+}
+
+/// The q8 packed tile (`nn::q8::packed_conv`): per tap pair, the two weight vectors (16
+/// channels x 2 taps as `i16`) and, per position, one broadcast input pair; `vpmaddwd` adds
+/// both taps' products into 8 `i32` lanes exactly (`|u8 x i8| < 2^15`), so the sums are the
+/// reference's integers.
+#[inline(always)]
+pub(crate) fn packed_tile_q8<const NR: usize>(
+    w: &[i16],
+    x: &[u32],
+    bases: [usize; NR],
+    t: Taps,
+) -> [[i32; LANES]; NR] {
+    let taps = t.len();
+    let reach = t.reach();
+    assert!(
+        w.len() >= taps * 2 * LANES,
+        "packed weights shorter than the taps"
+    );
+    for b in bases {
+        assert!(b + reach <= x.len(), "a tap outside the input");
+    }
+    let mut out = [[0i32; LANES]; NR];
+    // SAFETY: every weight read is below `taps * 32` (checked above: one 32-value step per
+    // tap pair); every input read is at `bases[n] + offset` with `offset < reach`, and
+    // `bases[n] + reach <= x.len()` was checked for each `n`. Loads are unaligned.
+    unsafe {
+        let mut a0 = [_mm256_setzero_si256(); NR];
+        let mut a1 = [_mm256_setzero_si256(); NR];
+        let mut wp = w.as_ptr();
+        let mut xp = [x.as_ptr(); NR];
+        for n in 0..NR {
+            xp[n] = x.as_ptr().add(bases[n]);
+        }
+        for c in 0..t.channels {
+            for ky in 0..t.k {
+                let row = c * t.c_stride + ky * t.y_stride;
+                for kx in 0..t.cols {
+                    let off = row + kx;
+                    let w0 = _mm256_loadu_si256(wp.cast());
+                    let w1 = _mm256_loadu_si256(wp.add(16).cast());
+                    wp = wp.add(2 * LANES);
+                    for n in 0..NR {
+                        let v = _mm256_set1_epi32(xp[n].add(off).read() as i32);
+                        a0[n] = _mm256_add_epi32(a0[n], _mm256_madd_epi16(v, w0));
+                        a1[n] = _mm256_add_epi32(a1[n], _mm256_madd_epi16(v, w1));
+                    }
+                }
+            }
+        }
+        for n in 0..NR {
+            _mm256_storeu_si256(out[n].as_mut_ptr().cast(), a0[n]);
+            _mm256_storeu_si256(out[n].as_mut_ptr().add(8).cast(), a1[n]);
         }
     }
     out

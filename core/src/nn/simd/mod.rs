@@ -66,6 +66,15 @@ mod paths {
         ) -> [[f32; LANES]; NR] {
             super::avx2::packed_tile(w, x, bases, taps)
         }
+        #[inline(always)]
+        fn packed_tile_q8<const NR: usize>(
+            w: &[i16],
+            x: &[u32],
+            bases: [usize; NR],
+            taps: Taps,
+        ) -> [[i32; LANES]; NR] {
+            super::avx2::packed_tile_q8(w, x, bases, taps)
+        }
     }
 
     impl Kernels for Avx512 {
