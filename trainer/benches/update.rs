@@ -1,7 +1,9 @@
 //! Where a training run's time goes, for the `small` preset on the CPU backend: one rollout
 //! round (16 parallel episodes to their end, one batched forward per step) and one PPO + BYOL
 //! minibatch step (128 steps: forward, backward, global-norm clip, AdamW, EMA).
-//! `cargo bench -p cawm-trainer --bench update`.
+//! `cargo bench -p cawm-trainer --bench update`. The allocator is set as `cawm-train` sets it
+//! (`heap::keep_freed_memory`; `MALLOC_ARENA_MAX=8` or any `MALLOC_*` variable keeps glibc's
+//! defaults, for a side-by-side run).
 
 use std::hint::black_box;
 
@@ -17,6 +19,8 @@ use cawm_trainer::train::{fresh_learner, train_step};
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn bench(c: &mut Criterion) {
+    let tuned = cawm_trainer::heap::keep_freed_memory();
+    eprintln!("heap thresholds raised: {tuned}");
     let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/tasks.toml");
     let set = TaskSet::load(&manifest).expect("shipped assets");
     let tasks = set.tasks();

@@ -14,6 +14,7 @@ pub mod finite;
 pub mod gae;
 pub mod grad;
 pub mod grid;
+pub mod heap;
 pub mod nn;
 pub mod plot;
 pub mod ppo;

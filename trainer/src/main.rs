@@ -32,6 +32,8 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // Before any tensor: burn's per-step buffers stay mapped instead of faulting in again.
+    cawm_trainer::heap::keep_freed_memory();
     let cli = Cli::parse();
     let (stdout, stderr) = (io::stdout(), io::stderr());
     let (mut out, mut err) = (stdout.lock(), stderr.lock());
