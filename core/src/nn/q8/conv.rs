@@ -5,7 +5,7 @@
 //! file's `i8` weight rows and the patches as they are. The first layer reads the raw pixels
 //! (scale 1/255).
 
-use super::{as_i8, i32_at, requant, requant_row, round_shift};
+use super::{Lanes, as_i8, i32_at, requant, requant_row, round_shift};
 use crate::nn::kernel::{Kernels, multiversion};
 
 /// Output channels per tile.
@@ -292,7 +292,7 @@ impl Band<'_> {
         if !matches!(self.epilogue, Epilogue::Relu) {
             return self.run_general::<K, M>(o0, w, out);
         }
-        let lanes = Lanes::new(self, |k| o0 + k / NR);
+        let lanes = Lanes::<LANES>::new(self.b, self.rq, |k| o0 + k / NR);
         let mut i = 0;
         while i + NR <= n {
             let t = K::dot_u8_tile::<M, NR>(w, core::array::from_fn(|j| patch(i + j)));
@@ -353,55 +353,6 @@ impl Band<'_> {
 
 /// Lanes of one tile.
 const LANES: usize = MR * NR;
-
-/// The requantization of every lane of a tile: bias, `M`, `2^(shift - 1)` and shift.
-struct Lanes {
-    bias: [i64; LANES],
-    mul: [i64; LANES],
-    half: [i64; LANES],
-    shift: [i64; LANES],
-}
-
-impl Lanes {
-    /// Lane `k` requantizes output channel `channel(k)` (unused lanes repeat a valid one).
-    #[inline(always)]
-    fn new(band: &Band<'_>, channel: impl Fn(usize) -> usize) -> Lanes {
-        let oc = band.b.len() / 4;
-        let of = |k: usize| channel(k).min(oc - 1);
-        Lanes {
-            bias: core::array::from_fn(|k| i32_at(band.b, of(k)) as i64),
-            mul: core::array::from_fn(|k| requant_row(band.rq, of(k)).0 as i64),
-            half: core::array::from_fn(|k| 1i64 << (requant_row(band.rq, of(k)).1 - 1)),
-            shift: core::array::from_fn(|k| requant_row(band.rq, of(k)).1 as i64),
-        }
-    }
-
-    /// `requant(acc[k] + bias, M, shift).clamp(0, 255)` in every lane, branch-free in `i64`
-    /// lanes (it compiles to vector code): a negative product rounds to at most 0, which the
-    /// clamp makes 0, so `max(product, 0)` first gives the same result and only one rounding
-    /// case remains.
-    #[inline(always)]
-    fn requant_relu(&self, acc: &[i32; LANES]) -> [u8; LANES] {
-        let mut out = [0u8; LANES];
-        for k in 0..LANES {
-            let a = (acc[k] as i64 + self.bias[k]).clamp(i32::MIN as i64, i32::MAX as i64);
-            let v = (a * self.mul[k]).max(0);
-            out[k] = ((v + self.half[k]) >> self.shift[k]).min(255) as u8;
-        }
-        out
-    }
-
-    /// Lane `k`'s requantization of one sum.
-    #[inline(always)]
-    fn one(&self, k: usize, acc: i32) -> u8 {
-        requant(
-            acc as i64 + self.bias[k],
-            self.mul[k] as i32,
-            self.shift[k] as u32,
-        )
-        .clamp(0, 255) as u8
-    }
-}
 
 #[cfg(test)]
 mod tests {
@@ -482,7 +433,7 @@ mod tests {
             p0: 0,
             epilogue: Epilogue::Relu,
         };
-        let lanes = Lanes::new(&band, |k| k / NR);
+        let lanes = Lanes::<LANES>::new(band.b, band.rq, |k| k / NR);
         for round in 0..200 {
             let acc: [i32; LANES] = core::array::from_fn(|k| {
                 if round < edges.len() {

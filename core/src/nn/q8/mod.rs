@@ -39,6 +39,60 @@ pub(crate) const fn requant(acc: i64, m: i32, shift: u32) -> i64 {
     round_shift(a * m as i64, shift)
 }
 
+/// The requantization of `N` accumulator lanes of a tile: bias, `M`, `2^(shift - 1)` and
+/// shift per lane. `M` is kept as `i32`, so that the product of two sign-extended `i32`s
+/// compiles to one widening multiply per pair of lanes (`vpmuldq` on AVX2) instead of an
+/// emulated 64-bit one.
+pub(crate) struct Lanes<const N: usize> {
+    bias: [i64; N],
+    mul: [i32; N],
+    half: [i64; N],
+    shift: [u64; N],
+}
+
+impl<const N: usize> Lanes<N> {
+    /// Lane `k` requantizes output channel `channel(k)` of bias `b` (`[o]` `i32`) and `rq`
+    /// (`[o, 2]`), file bytes; lanes past the last channel repeat it (their outputs are unused).
+    #[inline(always)]
+    pub(crate) fn new(b: &[u8], rq: &[u8], channel: impl Fn(usize) -> usize) -> Lanes<N> {
+        let oc = b.len() / 4;
+        let of = |k: usize| channel(k).min(oc - 1);
+        Lanes {
+            bias: core::array::from_fn(|k| i64::from(i32_at(b, of(k)))),
+            mul: core::array::from_fn(|k| requant_row(rq, of(k)).0),
+            half: core::array::from_fn(|k| 1i64 << (requant_row(rq, of(k)).1 - 1)),
+            shift: core::array::from_fn(|k| u64::from(requant_row(rq, of(k)).1)),
+        }
+    }
+
+    /// `requant(acc[k] + bias, M, shift).clamp(0, 255)` in every lane, branch-free (it compiles
+    /// to vector code): a negative product rounds to at most 0, which the clamp makes 0, so
+    /// `max(product, 0)` first gives the same result, only one rounding case remains, and the
+    /// shift may be logical.
+    #[inline(always)]
+    pub(crate) fn requant_relu(&self, acc: &[i32; N]) -> [u8; N] {
+        let mut out = [0u8; N];
+        for k in 0..N {
+            let a =
+                (i64::from(acc[k]) + self.bias[k]).clamp(i64::from(i32::MIN), i64::from(i32::MAX));
+            let v = (i64::from(a as i32) * i64::from(self.mul[k])).max(0);
+            out[k] = (((v + self.half[k]) as u64) >> self.shift[k]).min(255) as u8;
+        }
+        out
+    }
+
+    /// Lane `k`'s requantization of one sum.
+    #[inline(always)]
+    pub(crate) fn one(&self, k: usize, acc: i32) -> u8 {
+        requant(
+            i64::from(acc) + self.bias[k],
+            self.mul[k],
+            self.shift[k] as u32,
+        )
+        .clamp(0, 255) as u8
+    }
+}
+
 /// Element `i` of a little-endian `i32` tensor (file data need not be aligned).
 #[inline(always)]
 pub(crate) fn i32_at(bytes: &[u8], i: usize) -> i32 {

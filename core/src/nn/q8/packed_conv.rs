@@ -20,8 +20,8 @@
 //! [`Kernels::PACKED_CONV`] (AVX2; the AVX-512 VNNI path keeps its `vpdpbusd` tiles). The
 //! context encoder, once per episode, stays on `nn::q8::conv`.
 
+use super::Lanes;
 use super::conv::Input;
-use super::{i32_at, requant_row};
 use crate::model::{ConvLayer, ConvStack};
 use crate::nn::input::{Window, valid_range};
 use crate::nn::kernel::{Kernels, multiversion};
@@ -345,7 +345,7 @@ multiversion! { K =>
         let base = |p: usize| (p / os) * s * taps.y_stride + (p % os) * x_step;
         for (block, w) in packed.chunks_exact(taps.len() * 2 * LANES).enumerate() {
             let o0 = block * LANES;
-            let lanes = Lanes::new(b, rq, o0);
+            let lanes = Lanes::<LANES>::new(b, rq, |j| o0 + j);
             let mut p = 0;
             while p < plane {
                 let m = NR.min(plane - p);
@@ -370,43 +370,6 @@ multiversion! { K =>
             }
         }
         true
-    }
-}
-
-/// The requantization of 16 channels `o0..o0 + 16`: bias, `M`, `2^(shift - 1)` and shift.
-/// `M` is kept as `i32`, so that the product of two sign-extended `i32`s compiles to one
-/// widening multiply per pair of lanes (`vpmuldq`) instead of an emulated 64-bit one.
-struct Lanes {
-    bias: [i64; LANES],
-    mul: [i32; LANES],
-    half: [i64; LANES],
-    shift: [u64; LANES],
-}
-
-impl Lanes {
-    #[inline(always)]
-    fn new(b: &[u8], rq: &[u8], o0: usize) -> Lanes {
-        Lanes {
-            bias: core::array::from_fn(|j| i64::from(i32_at(b, o0 + j))),
-            mul: core::array::from_fn(|j| requant_row(rq, o0 + j).0),
-            half: core::array::from_fn(|j| 1i64 << (requant_row(rq, o0 + j).1 - 1)),
-            shift: core::array::from_fn(|j| u64::from(requant_row(rq, o0 + j).1)),
-        }
-    }
-
-    /// `requant(acc[j] + bias, M, shift).clamp(0, 255)` per lane, as `nn::q8::conv`'s lanes
-    /// (a negative product rounds to at most 0, which the clamp makes 0; the rest is
-    /// non-negative, so the shift may be logical).
-    #[inline(always)]
-    fn requant_relu(&self, acc: &[i32; LANES]) -> [u8; LANES] {
-        let mut out = [0u8; LANES];
-        for j in 0..LANES {
-            let a =
-                (i64::from(acc[j]) + self.bias[j]).clamp(i64::from(i32::MIN), i64::from(i32::MAX));
-            let v = (i64::from(a as i32) * i64::from(self.mul[j])).max(0);
-            out[j] = (((v + self.half[j]) as u64) >> self.shift[j]).min(255) as u8;
-        }
-        out
     }
 }
 
@@ -466,6 +429,26 @@ mod tests {
         crate::nn::kernel::suite_on_each_path!("packed q8 tile", tiles);
     }
 
+    /// `layer` on `[in, side, side]` planes by `nn::q8::conv`'s im2col kernel (the reference).
+    fn im2col(layer: &ConvLayer, x: &[u8], side: usize, w: &[i8], b: &[u8], rq: &[u8]) -> Vec<u8> {
+        let os = layer.out_size(side);
+        let mut out = vec![0u8; layer.out_channels * os * os];
+        let mut patches = vec![0i16; os * os * layer.in_channels * layer.kernel * layer.kernel];
+        let input = Input::Chw { data: x, side };
+        let wb: &[u8] = bytemuck::cast_slice(w);
+        conv2d_q8(
+            layer,
+            &input,
+            wb,
+            b,
+            rq,
+            Epilogue::Relu,
+            &mut patches,
+            &mut out,
+        );
+        out
+    }
+
     /// A layer through `conv_relu` equals the im2col kernel bit for bit on every path that
     /// packs (odd and even channel counts, strides 1 and 4, tails of every width).
     fn layers<K: Kernels>() {
@@ -508,19 +491,7 @@ mod tests {
             if !ran {
                 continue;
             }
-            let mut want = vec![0u8; 32 * os * os];
-            let mut patches = vec![0i16; os * os * c_in * k * k];
-            let wb: &[u8] = bytemuck::cast_slice(&w);
-            conv2d_q8(
-                &layer,
-                &input,
-                wb,
-                &b,
-                &rq,
-                Epilogue::Relu,
-                &mut patches,
-                &mut want,
-            );
+            let want = im2col(&layer, &x, side, &w, &b, &rq);
             assert_eq!(got, want, "{} layer {c_in}x{k}x{k}/{s}", K::PATH);
             assert!(want.iter().any(|&v| v > 0) && want.contains(&0));
         }
@@ -589,24 +560,7 @@ mod tests {
                 assert!(!K::PACKED_CONV, "{}", K::PATH);
                 return;
             }
-            let planes = planes_of(&window);
-            let mut want = vec![0u8; 16 * os * os];
-            let mut patches = vec![0i16; os * os * 3 * k * k];
-            let wb: &[u8] = bytemuck::cast_slice(&w);
-            let chw = Input::Chw {
-                data: &planes,
-                side,
-            };
-            conv2d_q8(
-                &layer,
-                &chw,
-                wb,
-                &b,
-                &rq,
-                Epilogue::Relu,
-                &mut patches,
-                &mut want,
-            );
+            let want = im2col(&layer, &planes_of(&window), side, &w, &b, &rq);
             assert_eq!(got, want, "{} window ({x0}, {y0}) side {side}", K::PATH);
             assert!(want.iter().any(|&v| v > 0) && want.contains(&0));
         }
