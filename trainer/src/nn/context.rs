@@ -70,10 +70,7 @@ impl PooledConvEncoder {
     /// - `obs`: `[batch, channels, height, width]`
     /// - output: `[batch, out_channels]`
     pub fn forward(&self, obs: Tensor<4>) -> Tensor<2> {
-        let mut x = obs;
-        for conv in &self.conv {
-            x = relu(conv.forward(x));
-        }
+        let x = super::space_to_depth::conv_relu_stack(&self.conv, obs);
         let [b, c, h, w] = x.dims();
         x.reshape([b, c, h * w]).mean_dim(2).reshape([b, c]) // [batch, channels]
     }

@@ -98,10 +98,7 @@ impl ConvEncoder {
     /// - `obs`: `[batch, channels, height, width]`
     /// - output: `[batch, feature_dim]`
     pub fn forward(&self, obs: Tensor<4>) -> Tensor<2> {
-        let mut x = obs;
-        for conv in &self.conv {
-            x = relu(conv.forward(x));
-        }
+        let x = super::space_to_depth::conv_relu_stack(&self.conv, obs);
         let x: Tensor<2> = x.flatten(1, 3); // [batch, channels * height * width]
         self.norm.forward(relu(self.fc.forward(x)))
     }

@@ -18,6 +18,7 @@ pub mod heads;
 pub mod init;
 pub mod lstm;
 pub mod resnet;
+pub mod space_to_depth;
 pub mod world_model;
 
 pub use action_embed::{ActionEmbedding, ActionEmbeddingConfig};
