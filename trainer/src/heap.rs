@@ -6,7 +6,7 @@
 //! and trims the top of its heaps above its trim threshold, so each step pays page faults and the
 //! kernel's zeroing for memory it has just given back. On a 2-core AMD EPYC (Zen 3), a
 //! 192-episode `small` run took 2.7-3.1 M minor page faults and 9-11 s of system time with the
-//! defaults, and 0.11 M faults, 2 s and 0.86x the wall time with the thresholds below, with the
+//! defaults, and 0.11 M faults, 2 s and 0.84x the wall time with the thresholds below, with the
 //! same numbers (docs/performance.md).
 
 /// The largest block served from the heap instead of its own `mmap` (256 MiB: every tensor of
@@ -23,11 +23,7 @@ pub const TOP_PAD: i32 = 64 << 20;
 pub fn keep_freed_memory() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
-        let user_set = std::env::vars_os().any(|(k, _)| {
-            let k = k.to_string_lossy();
-            k == "GLIBC_TUNABLES" || k.starts_with("MALLOC_")
-        });
-        if user_set {
+        if user_set_malloc() {
             return false;
         }
         // SAFETY: `mallopt` only sets malloc's parameters (under its own lock); the values are
@@ -43,16 +39,23 @@ pub fn keep_freed_memory() -> bool {
     false
 }
 
+/// Whether the environment sets glibc's malloc itself (`GLIBC_TUNABLES` or a `MALLOC_*`
+/// variable): then [`keep_freed_memory`] leaves it alone.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn user_set_malloc() -> bool {
+    std::env::vars_os().any(|(k, _)| {
+        let k = k.to_string_lossy();
+        k == "GLIBC_TUNABLES" || k.starts_with("MALLOC_")
+    })
+}
+
 #[cfg(all(test, target_os = "linux", target_env = "gnu"))]
 mod tests {
     use super::*;
 
     #[test]
     fn thresholds_are_raised_unless_the_user_set_malloc_variables() {
-        let user_set = std::env::vars_os().any(|(k, _)| {
-            let k = k.to_string_lossy();
-            k == "GLIBC_TUNABLES" || k.starts_with("MALLOC_")
-        });
+        let user_set = user_set_malloc();
         // glibc accepts every value (mallopt returns 1 for each), or it was left alone.
         assert_eq!(keep_freed_memory(), !user_set);
     }
