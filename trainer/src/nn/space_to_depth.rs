@@ -16,8 +16,8 @@
 
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
-use burn::tensor::Tensor;
 use burn::tensor::activation::relu;
+use burn::tensor::{Int, Tensor, TensorData};
 
 /// Conv + ReLU for each layer of `convs`, in order.
 ///
@@ -93,17 +93,17 @@ fn conv_channels_last(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
             .permute([0, 1, 3, 2, 4, 5])
             .reshape([b, hs, ws, cs])
     };
-    // The rows of each output pixel: the taps x taps shifted views side by side, (dy, dx) major.
+    // The rows of each output pixel: the taps x taps shifted views side by side, (dy, dx) major,
+    // gathered as rows of the folded image in one `select`. Why not slices + cat: burn-autodiff
+    // differentiates each slice into its own zeroed full-size tensor (then summed), which was
+    // 11.5% of a minibatch step; `select`'s backward is one zeroed tensor and one scatter-add.
     let patches = if taps == 1 {
-        x
+        x.reshape([b * ho * wo, cs])
     } else {
-        let views = (0..taps * taps)
-            .map(|t| {
-                let (dy, dx) = (t / taps, t % taps);
-                x.clone().slice([0..b, dy..dy + ho, dx..dx + wo, 0..cs])
-            })
-            .collect();
-        Tensor::cat(views, 3)
+        let rows = tap_rows([b, hs, ws], [ho, wo], taps);
+        let n = rows.len();
+        let rows = Tensor::<1, Int>::from_data(TensorData::new(rows, [n]), &x.device());
+        x.reshape([b * hs * ws, cs]).select(0, rows)
     };
     let patches = patches.reshape([b * ho * wo, taps * taps * cs]);
     // weight[o, c, dy * s + sy, dx * s + sx] as the matrix [(dy, dx, sy, sx, c), o].
@@ -118,6 +118,25 @@ fn conv_channels_last(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         y = y + bias.val().reshape([1, o]);
     }
     y.reshape([b, ho, wo, o])
+}
+
+/// For each output pixel `(image, oy, ox)` in order, the rows `(image, oy + dy, ox + dx)` of the
+/// folded `[batch, hs, ws]` image it reads, `(dy, dx)` major: the stride-1 `taps x taps`
+/// convolution's im2col as row indices.
+fn tap_rows([b, hs, ws]: [usize; 3], [ho, wo]: [usize; 2], taps: usize) -> Vec<i64> {
+    let mut rows = Vec::with_capacity(b * ho * wo * taps * taps);
+    for image in 0..b {
+        for oy in 0..ho {
+            for ox in 0..wo {
+                for dy in 0..taps {
+                    for dx in 0..taps {
+                        rows.push(((image * hs + oy + dy) * ws + ox + dx) as i64);
+                    }
+                }
+            }
+        }
+    }
+    rows
 }
 
 #[cfg(test)]
