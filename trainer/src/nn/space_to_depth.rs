@@ -6,7 +6,7 @@
 //! a Zen 3 (`docs/performance.md`), as much as all the gemm. A `k x k` convolution of stride `s`
 //! with `s | k` is, after folding each `s x s` block of pixels into channels (space to depth), a
 //! `k/s x k/s` convolution of stride 1, i.e. the rows of `(k/s)^2` shifted views side by side
-//! times one weight matrix. Written with burn's reshape, permute, slice, cat and matmul, autodiff
+//! times one weight matrix. Written with burn's reshape, permute, select and matmul, autodiff
 //! differentiates it and every backend runs it; the layers stay burn `Conv2d` modules, so
 //! records, weight names and the export are unchanged. The sums run in another order than
 //! burn's convolution: the same seed gives other (equally valid) numbers.
