@@ -11,11 +11,12 @@
 //! The input projection `x W_ih + b` of a whole sequence is one matmul; each step then adds one
 //! recurrent matmul `h W_hh` (2 matmuls per sequence step in all, against burn's `Lstm`, which
 //! runs 8 small ones). Weights are stored input-major (`w_ih: [d_input, 4 * hidden]`, as burn's
-//! `Linear`); the export tool transposes them into the core's `[4 * hidden, d_input]`.
+//! `Linear`); the export tool transposes them into the core's `[4 * hidden, d_input]`. The
+//! elementwise rest of a step is [`lstm_cell::cell`] (fused on the CPU backend).
 
+use super::lstm_cell;
 use burn::config::Config;
 use burn::module::{Module, Param};
-use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Distribution, Tensor, s};
 
 /// Configuration of a [`FusedLstm`].
@@ -191,26 +192,10 @@ impl FusedLstm {
     /// - `gates_x`: `[batch, 4 * d_hidden]`
     /// - state in and out: `[batch, d_hidden]` each
     pub fn step_projected(&self, gates_x: Tensor<2>, state: LstmState) -> LstmState {
-        let h = self.d_hidden;
         let gates = gates_x + state.h.matmul(self.w_hh.val()); // [batch, 4h]
-        let i = sigmoid(gates.clone().slice(s![.., 0..h]));
-        let f = sigmoid(gates.clone().slice(s![.., h..2 * h]));
-        let g = tanh(gates.clone().slice(s![.., 2 * h..3 * h]));
-        let o = sigmoid(gates.slice(s![.., 3 * h..4 * h]));
-        let c = f * state.c + i * g;
-        let h = o * tanh(c.clone());
+        let (h, c) = lstm_cell::cell(gates, state.c);
         LstmState { h, c }
     }
-}
-
-/// `tanh(x) = 2 sigmoid(2x) - 1`, differentiable.
-///
-/// Why not burn's `tanh`: burn-flex runs it as libm's scalar `tanhf` (through `expm1f`), 9% of a
-/// PPO + BYOL step on a Zen 3 (the open-loop world model's cell), about three times its
-/// `sigmoid` (`expf`); the extra scalar multiplies are cheap passes. Off by at most a few ulps
-/// of 1 (absolute ~1e-7), which training does not notice.
-fn tanh(x: Tensor<2>) -> Tensor<2> {
-    sigmoid(x.mul_scalar(2.0)).mul_scalar(2.0).sub_scalar(1.0)
 }
 
 #[cfg(test)]
@@ -258,28 +243,6 @@ mod tests {
         let got_h: f32 = out.h.into_scalar();
         assert!((got_c - c).abs() < 1e-6, "{got_c} vs {c}");
         assert!((got_h - h).abs() < 1e-6, "{got_h} vs {h}");
-    }
-
-    #[test]
-    fn tanh_through_sigmoid_equals_tanh_and_its_derivative() {
-        let device = Device::flex().autodiff();
-        let xs: Vec<f32> = (-400..=400).map(|i| i as f32 * 0.05).collect();
-        let n = xs.len();
-        let x = Tensor::<2>::from_data(TensorData::new(xs.clone(), [1, n]), &device).require_grad();
-        let y = tanh(x.clone());
-        let grads = y.clone().sum().backward();
-        let y = y.into_data().try_to_vec::<f32>().unwrap();
-        let dy = x
-            .grad(&grads)
-            .unwrap()
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap();
-        for ((&x, y), dy) in xs.iter().zip(y).zip(dy) {
-            let t = x.tanh();
-            assert!((y - t).abs() < 3e-7, "tanh({x}) = {y}, libm {t}");
-            assert!((dy - (1.0 - t * t)).abs() < 1e-6, "tanh'({x}) = {dy}");
-        }
     }
 
     #[test]

@@ -17,6 +17,7 @@ pub mod encoder;
 pub mod heads;
 pub mod init;
 pub mod lstm;
+pub mod lstm_cell;
 pub mod resnet;
 pub mod space_to_depth;
 pub mod world_model;
