@@ -4,7 +4,7 @@
 //! ```text
 //! c' = sigmoid(f) * c + sigmoid(i) * tanh(g)      (CellC: inputs gates, c)
 //! h' = sigmoid(o) * tanh(c')                      (CellH: inputs gates, c')
-//! tanh(x) = 2 sigmoid(2x) - 1                     (nn::lstm: burn-flex's tanh is scalar tanhf)
+//! tanh(x) = 2 sigmoid(2x) - 1                     (burn-flex's own tanh is scalar tanhf)
 //! ```
 //!
 //! Why: as tensor ops, one step is 4 slices, 4 sigmoids, 6 scalar passes, 3 products and a sum,
