@@ -6,9 +6,12 @@
 //!     --glimpses glimpses.u8 --logits-out logits.f32 --runs 2000
 //! ```
 //!
-//! `--random-small FILE` first writes the core tests' pseudo-random `small` `byol` weights
-//! (seed 1) to `FILE` and uses them (`--weights` is then not needed), in f32 or, after
-//! `--precision f16` or `--precision q8`, in that precision.
+//! `--random FILE` first writes the core tests' pseudo-random `byol` weights (seed 1) of the
+//! preset named before it (`--preset tiny|small|paper`, default `small`) to `FILE` and uses them
+//! (`--weights` is then not needed), in f32 or, after `--precision f16` or `--precision q8`, in
+//! that precision. The three precisions hold the same weights: q8 quantizes the f32 ones (with
+//! the tests' calibration glimpses), f16 rounds them. `--random-small FILE` is `--preset small
+//! --random FILE`.
 //!
 //! `--glimpses` holds `N` observations of `OBS_LEN` bytes (84x84 RGB, HWC), back to back. One
 //! episode (no context: a `byol` file) runs through them in order, each decision's previous
@@ -30,8 +33,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-const USAGE: &str = "usage: decision_timing (--weights FILE | [--precision f32|f16|q8] \
-                     --random-small FILE) --glimpses FILE [--logits-out FILE] [--runs N]";
+const USAGE: &str = "usage: decision_timing (--weights FILE | [--preset tiny|small|paper] \
+                     [--precision f32|f16|q8] --random FILE) --glimpses FILE [--logits-out FILE] \
+                     [--runs N]";
 
 fn main() -> ExitCode {
     match run(std::env::args().skip(1).collect()) {
@@ -45,14 +49,22 @@ fn main() -> ExitCode {
 
 fn run(args: Vec<String>) -> Result<(), String> {
     let (mut weights, mut glimpses, mut logits_out, mut runs) = (None, None, None, 2000usize);
-    let mut precision = Precision::F32;
+    let (mut precision, mut preset) = (Precision::F32, Preset::Small);
     let mut it = args.into_iter();
     while let Some(a) = it.next() {
         let v = it.next().ok_or_else(|| format!("{a} needs a value"))?;
         match a.as_str() {
             "--weights" => weights = Some(PathBuf::from(v)),
-            "--random-small" => {
-                let arch = ModelArch::new(Preset::Small, Variant::Byol);
+            "--preset" => {
+                preset = Preset::from_name(&v).ok_or_else(|| {
+                    format!("--preset: '{v}' (tiny, small or paper; before --random)")
+                })?
+            }
+            "--random" | "--random-small" => {
+                if a == "--random-small" {
+                    preset = Preset::Small;
+                }
+                let arch = ModelArch::new(preset, Variant::Byol);
                 let file = match precision {
                     Precision::Q8 => common::q8::q8_file(&arch, 1),
                     p => common::valid_file(&arch, p, 1),
@@ -68,7 +80,7 @@ fn run(args: Vec<String>) -> Result<(), String> {
                     "q8" => Precision::Q8,
                     _ => {
                         return Err(format!(
-                            "--precision: '{v}' (f32, f16 or q8; before --random-small)"
+                            "--precision: '{v}' (f32, f16 or q8; before --random)"
                         ));
                     }
                 }
