@@ -5,7 +5,7 @@
 //! file's `i8` weight rows and the patches as they are. The first layer reads the raw pixels
 //! (scale 1/255).
 
-use super::{Lanes, as_i8, i32_at, requant, requant_row, round_shift};
+use super::{AddLanes, Lanes, as_i8, i32_at, requant, requant_row, round_shift};
 use crate::nn::kernel::{Kernels, multiversion};
 
 /// Output channels per tile.
@@ -319,14 +319,48 @@ impl Band<'_> {
 }
 
 impl Band<'_> {
-    /// [`Band::run`] for the other epilogues: the same tiles, then [`Epilogue::apply`] per
-    /// output (the shortcut's rescaling is not worth lanes: these layers are bound by their
-    /// `in * 9` products per output).
+    /// [`Band::run`] for the other epilogues: the same tiles; the residual add in lanes
+    /// ([`AddLanes`]: done per output it took a tenth of a `paper` q8 decision), the
+    /// projections' [`Epilogue::Signed`] per output with [`Epilogue::apply`] (three 1x1 layers).
     #[inline(always)]
     fn run_general<K: Kernels, const M: usize>(&self, o0: usize, w: [&[i8]; M], out: &mut [u8]) {
         let kk = self.kk;
         let n = self.patches.len() / kk;
         let patch = |i: usize| &self.patches[i * kk..(i + 1) * kk];
+        if let Epilogue::AddRelu(skip) = self.epilogue {
+            let lanes = AddLanes::<LANES>::new(self.b, self.rq, |k| o0 + k / NR);
+            let shortcut = |at: usize| match skip {
+                Skip::U8(v) => i32::from(v[at]),
+                Skip::I8(v) => i32::from(v[at] as i8),
+            };
+            let mut i = 0;
+            while i + NR <= n {
+                let t = K::dot_u8_tile::<M, NR>(w, core::array::from_fn(|j| patch(i + j)));
+                let (mut acc, mut s) = ([0i32; LANES], [0i32; LANES]);
+                for (m, r) in t.iter().enumerate() {
+                    let at = (o0 + m) * self.plane + self.p0 + i;
+                    acc[m * NR..(m + 1) * NR].copy_from_slice(r);
+                    for j in 0..NR {
+                        s[m * NR + j] = shortcut(at + j);
+                    }
+                }
+                let q = lanes.add_relu(&acc, &s);
+                for m in 0..M {
+                    let at = (o0 + m) * self.plane + self.p0 + i;
+                    out[at..at + NR].copy_from_slice(&q[m * NR..(m + 1) * NR]);
+                }
+                i += NR;
+            }
+            while i < n {
+                let t = K::dot_u8_tile::<M, 1>(w, [patch(i)]);
+                for (m, r) in t.iter().enumerate() {
+                    let at = (o0 + m) * self.plane + self.p0 + i;
+                    out[at] = self.epilogue.apply(r[0], o0 + m, at, self.b, self.rq);
+                }
+                i += 1;
+            }
+            return;
+        }
         let mut put = |m: usize, i: usize, acc: i32| {
             let at = (o0 + m) * self.plane + self.p0 + i;
             out[at] = self.epilogue.apply(acc, o0 + m, at, self.b, self.rq);
@@ -448,6 +482,56 @@ mod tests {
                 let want = requant(acc[k] as i64 + i32_at(&b, k / NR) as i64, m, s).clamp(0, 255);
                 assert_eq!(got[k] as i64, want, "lane {k}, acc {}", acc[k]);
                 assert_eq!(lanes.one(k, acc[k]), got[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn residual_lanes_equal_the_per_output_epilogue() {
+        let mut rng = Rng::seed(6);
+        let edges = [i32::MIN, -1, 0, 1, 255, 65535, i32::MAX];
+        let b: Vec<u8> = [i32::MAX, i32::MIN, -7, 0]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let rq: Vec<u8> = [
+            (0, 0, 1),
+            (i32::MAX, i32::MAX, 62),
+            (1 << 30, 3 << 28, 31),
+            (12345, 999, 20),
+        ]
+        .iter()
+        .flat_map(|&(m, ms, s): &(i32, i32, i32)| [m, ms, s])
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+        let lanes = AddLanes::<LANES>::new(&b, &rq, |k| k / NR);
+        for round in 0..300 {
+            let acc: [i32; LANES] = core::array::from_fn(|k| {
+                if round < edges.len() {
+                    edges[(round + k) % edges.len()]
+                } else {
+                    rng.next_u64() as i32 >> (k % 24)
+                }
+            });
+            let u8_skip: Vec<u8> = (0..LANES).map(|_| rng.below(256) as u8).collect();
+            let i8_skip: Vec<u8> = (0..LANES)
+                .map(|k| [0x80, 0x7F, 0, rng.below(256) as u8][k % 4])
+                .collect();
+            for (skip, widened) in [
+                (
+                    Skip::U8(&u8_skip),
+                    u8_skip.iter().map(|&v| v as i32).collect::<Vec<_>>(),
+                ),
+                (
+                    Skip::I8(&i8_skip),
+                    i8_skip.iter().map(|&v| v as i8 as i32).collect(),
+                ),
+            ] {
+                let got = lanes.add_relu(&acc, &widened.try_into().unwrap());
+                for k in 0..LANES {
+                    let want = Epilogue::AddRelu(skip).apply(acc[k], k / NR, k, &b, &rq);
+                    assert_eq!(got[k], want, "lane {k}, acc {}", acc[k]);
+                }
             }
         }
     }

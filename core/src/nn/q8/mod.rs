@@ -93,6 +93,51 @@ impl<const N: usize> Lanes<N> {
     }
 }
 
+/// The residual epilogue ([`conv::Epilogue::AddRelu`]) of `N` lanes: bias, `M`, `M_s`,
+/// `2^(shift - 1)` and shift per lane, from `rq` rows `(M, M_s, shift)`.
+pub(crate) struct AddLanes<const N: usize> {
+    bias: [i64; N],
+    mul: [i32; N],
+    mul_skip: [i32; N],
+    half: [i64; N],
+    shift: [u64; N],
+}
+
+impl<const N: usize> AddLanes<N> {
+    /// Lane `k` is output channel `channel(k)` of `b` (`[o]` `i32`) and `rq` (`[o, 3]`), file
+    /// bytes; lanes past the last channel repeat it (their outputs are unused).
+    #[inline(always)]
+    pub(crate) fn new(b: &[u8], rq: &[u8], channel: impl Fn(usize) -> usize) -> AddLanes<N> {
+        let oc = b.len() / 4;
+        let of = |k: usize| channel(k).min(oc - 1);
+        let row = |k: usize, j: usize| i32_at(rq, 3 * of(k) + j);
+        AddLanes {
+            bias: core::array::from_fn(|k| i64::from(i32_at(b, of(k)))),
+            mul: core::array::from_fn(|k| row(k, 0)),
+            mul_skip: core::array::from_fn(|k| row(k, 1)),
+            half: core::array::from_fn(|k| 1i64 << (row(k, 2) - 1)),
+            shift: core::array::from_fn(|k| row(k, 2) as u64),
+        }
+    }
+
+    /// `clamp(round((sat32(acc[k] + bias) * M + skip[k] * M_s) / 2^shift), 0, 255)` in every
+    /// lane, branch-free as [`Lanes::requant_relu`] (a negative sum rounds to at most 0, so
+    /// `max(sum, 0)` first gives the same result). Both products are of sign-extended `i32`s
+    /// (`vpmuldq`); with `|M|, |M_s| < 2^31` and `|skip| <= 255` the sum stays below `2^63`.
+    #[inline(always)]
+    pub(crate) fn add_relu(&self, acc: &[i32; N], skip: &[i32; N]) -> [u8; N] {
+        let mut out = [0u8; N];
+        for k in 0..N {
+            let a =
+                (i64::from(acc[k]) + self.bias[k]).clamp(i64::from(i32::MIN), i64::from(i32::MAX));
+            let v = i64::from(a as i32) * i64::from(self.mul[k])
+                + i64::from(skip[k]) * i64::from(self.mul_skip[k]);
+            out[k] = (((v.max(0) + self.half[k]) as u64) >> self.shift[k]).min(255) as u8;
+        }
+        out
+    }
+}
+
 /// Element `i` of a little-endian `i32` tensor (file data need not be aligned).
 #[inline(always)]
 pub(crate) fn i32_at(bytes: &[u8], i: usize) -> i32 {
