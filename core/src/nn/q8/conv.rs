@@ -281,18 +281,67 @@ struct Band<'a> {
 }
 
 impl Band<'_> {
-    /// Channels `o0..o0 + M` at every position of the band, `NR` positions per tile.
+    /// Channels `o0..o0 + M` at every position of the band, `NR` positions per tile, each tile's
+    /// sums requantized in lanes: `Relu` by [`Lanes`], the residual add by [`AddLanes`] (done per
+    /// output it took a tenth of a `paper` q8 decision), the projections' `Signed` (three 1x1
+    /// layers) per output by [`Epilogue::apply`], as every output of the last positions.
     #[inline(always)]
     fn run<K: Kernels, const M: usize>(&self, o0: usize, out: &mut [u8]) {
+        let (b, rq, plane, p0) = (self.b, self.rq, self.plane, self.p0);
+        // The output index of lane `k` (channel `o0 + k / NR`) of the tile at band position `i`.
+        let at = |i: usize, k: usize| (o0 + k / NR) * plane + p0 + i + k % NR;
+        let one =
+            |m: usize, i: usize, acc: i32| self.epilogue.apply(acc, o0 + m, at(i, m * NR), b, rq);
+        match self.epilogue {
+            Epilogue::Relu => {
+                let lanes = Lanes::<LANES>::new(b, rq, |k| o0 + k / NR);
+                let whole = |acc: &[i32; LANES], _| lanes.requant_relu(acc);
+                self.tiles::<K, M>(o0, out, whole, |m, _, acc| lanes.one(m * NR, acc));
+            }
+            Epilogue::AddRelu(skip) => {
+                let lanes = AddLanes::<LANES>::new(b, rq, |k| o0 + k / NR);
+                let shortcut = |at: usize| match skip {
+                    Skip::U8(v) => i32::from(v[at]),
+                    Skip::I8(v) => i32::from(v[at] as i8),
+                };
+                // Lanes of rows past `M` are not outputs (their shortcut index may not exist).
+                let whole = |acc: &[i32; LANES], i: usize| {
+                    let s =
+                        core::array::from_fn(|k| if k < M * NR { shortcut(at(i, k)) } else { 0 });
+                    lanes.add_relu(acc, &s)
+                };
+                self.tiles::<K, M>(o0, out, whole, &one);
+            }
+            Epilogue::Signed => {
+                let whole = |acc: &[i32; LANES], i: usize| {
+                    core::array::from_fn(|k| {
+                        if k < M * NR {
+                            one(k / NR, i + k % NR, acc[k])
+                        } else {
+                            0
+                        }
+                    })
+                };
+                self.tiles::<K, M>(o0, out, whole, &one);
+            }
+        }
+    }
+
+    /// The tiles of channels `o0..o0 + M`: `whole(sums, i)` gives the outputs of the `NR`
+    /// positions from band position `i` (lane `m * NR + j`: channel `o0 + m`, position `i + j`;
+    /// lanes of rows past `M` are ignored), `one(m, i, sum)` one output of the last positions.
+    #[inline(always)]
+    fn tiles<K: Kernels, const M: usize>(
+        &self,
+        o0: usize,
+        out: &mut [u8],
+        whole: impl Fn(&[i32; LANES], usize) -> [u8; LANES],
+        one: impl Fn(usize, usize, i32) -> u8,
+    ) {
         let kk = self.kk;
         let n = self.patches.len() / kk;
         let w: [&[i8]; M] = core::array::from_fn(|m| &self.w[(o0 + m) * kk..(o0 + m + 1) * kk]);
         let patch = |i: usize| &self.patches[i * kk..(i + 1) * kk];
-        // The requantization of channel `o0 + m` in every lane of a tile (lanes `m * NR + n`).
-        if !matches!(self.epilogue, Epilogue::Relu) {
-            return self.run_general::<K, M>(o0, w, out);
-        }
-        let lanes = Lanes::<LANES>::new(self.b, self.rq, |k| o0 + k / NR);
         let mut i = 0;
         while i + NR <= n {
             let t = K::dot_u8_tile::<M, NR>(w, core::array::from_fn(|j| patch(i + j)));
@@ -300,7 +349,7 @@ impl Band<'_> {
             for (m, r) in t.iter().enumerate() {
                 acc[m * NR..(m + 1) * NR].copy_from_slice(r);
             }
-            let q = lanes.requant_relu(&acc);
+            let q = whole(&acc, i);
             for m in 0..M {
                 let at = (o0 + m) * self.plane + self.p0 + i;
                 out[at..at + NR].copy_from_slice(&q[m * NR..(m + 1) * NR]);
@@ -310,75 +359,7 @@ impl Band<'_> {
         while i < n {
             let t = K::dot_u8_tile::<M, 1>(w, [patch(i)]);
             for (m, r) in t.iter().enumerate() {
-                let (o, lane) = (o0 + m, m * NR);
-                out[o * self.plane + self.p0 + i] = lanes.one(lane, r[0]);
-            }
-            i += 1;
-        }
-    }
-}
-
-impl Band<'_> {
-    /// [`Band::run`] for the other epilogues: the same tiles; the residual add in lanes
-    /// ([`AddLanes`]: done per output it took a tenth of a `paper` q8 decision), the
-    /// projections' [`Epilogue::Signed`] per output with [`Epilogue::apply`] (three 1x1 layers).
-    #[inline(always)]
-    fn run_general<K: Kernels, const M: usize>(&self, o0: usize, w: [&[i8]; M], out: &mut [u8]) {
-        let kk = self.kk;
-        let n = self.patches.len() / kk;
-        let patch = |i: usize| &self.patches[i * kk..(i + 1) * kk];
-        if let Epilogue::AddRelu(skip) = self.epilogue {
-            let lanes = AddLanes::<LANES>::new(self.b, self.rq, |k| o0 + k / NR);
-            let shortcut = |at: usize| match skip {
-                Skip::U8(v) => i32::from(v[at]),
-                Skip::I8(v) => i32::from(v[at] as i8),
-            };
-            let mut i = 0;
-            while i + NR <= n {
-                let t = K::dot_u8_tile::<M, NR>(w, core::array::from_fn(|j| patch(i + j)));
-                let (mut acc, mut s) = ([0i32; LANES], [0i32; LANES]);
-                for (m, r) in t.iter().enumerate() {
-                    let at = (o0 + m) * self.plane + self.p0 + i;
-                    acc[m * NR..(m + 1) * NR].copy_from_slice(r);
-                    for j in 0..NR {
-                        s[m * NR + j] = shortcut(at + j);
-                    }
-                }
-                let q = lanes.add_relu(&acc, &s);
-                for m in 0..M {
-                    let at = (o0 + m) * self.plane + self.p0 + i;
-                    out[at..at + NR].copy_from_slice(&q[m * NR..(m + 1) * NR]);
-                }
-                i += NR;
-            }
-            while i < n {
-                let t = K::dot_u8_tile::<M, 1>(w, [patch(i)]);
-                for (m, r) in t.iter().enumerate() {
-                    let at = (o0 + m) * self.plane + self.p0 + i;
-                    out[at] = self.epilogue.apply(r[0], o0 + m, at, self.b, self.rq);
-                }
-                i += 1;
-            }
-            return;
-        }
-        let mut put = |m: usize, i: usize, acc: i32| {
-            let at = (o0 + m) * self.plane + self.p0 + i;
-            out[at] = self.epilogue.apply(acc, o0 + m, at, self.b, self.rq);
-        };
-        let mut i = 0;
-        while i + NR <= n {
-            let t = K::dot_u8_tile::<M, NR>(w, core::array::from_fn(|j| patch(i + j)));
-            for (m, r) in t.iter().enumerate() {
-                for (j, &acc) in r.iter().enumerate() {
-                    put(m, i + j, acc);
-                }
-            }
-            i += NR;
-        }
-        while i < n {
-            let t = K::dot_u8_tile::<M, 1>(w, [patch(i)]);
-            for (m, r) in t.iter().enumerate() {
-                put(m, i, r[0]);
+                out[(o0 + m) * self.plane + self.p0 + i] = one(m, i, r[0]);
             }
             i += 1;
         }
