@@ -36,16 +36,22 @@ pub(crate) const fn conv_regions(
 
 /// A ResNet-18's regions (`nn::resnet::regions`) folded into `r`: its scratch in the even
 /// region, its block-input map in the odd one, its patches in the patches region, which holds
-/// `patches_per_element` patch values per element (f32: 1; q8: 2, bytes in an `i16` scratch).
+/// `patches_per_element` patch values per element (f32: 1, and room to widen f16 weight rows
+/// after the patches; q8: 2, bytes in an `i16` scratch).
 pub(crate) const fn resnet_regions(
     resnet: &ResNetArch,
     obs_size: usize,
     patches_per_element: usize,
     mut r: [usize; 4],
 ) -> [usize; 4] {
-    let [scratch, map, patches] = crate::nn::resnet::regions(resnet, obs_size);
+    let [scratch, map, patches, widened] = crate::nn::resnet::regions(resnet, obs_size);
     r[0] = max(r[0], scratch);
     r[1] = max(r[1], map);
-    r[2] = max(r[2], patches.div_ceil(patches_per_element));
+    let patches = if patches_per_element == 1 {
+        patches + widened
+    } else {
+        patches.div_ceil(patches_per_element)
+    };
+    r[2] = max(r[2], patches);
     r
 }

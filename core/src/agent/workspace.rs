@@ -8,7 +8,7 @@
 //! encoder (`paper`) uses the first two regions as its scratch (the stem's output, then two
 //! block maps) and its block-input map (`nn::resnet::regions`): 112,896 and 28,224 f32 on
 //! 84x84, with 82,944 of patches (whole maps of the deep layers, so that their weights are read
-//! once per convolution).
+//! once per convolution) and 18,432 after them (f16 weight rows widened once per pass).
 
 use super::q8::Q8Layout;
 use super::regions::{conv_regions, max, resnet_regions};
@@ -176,12 +176,13 @@ mod tests {
     #[test]
     fn paper_workspace_holds_the_stem_output_and_the_block_maps() {
         // Stem 64x42x42 (above two 64x21x21 block maps), the pooled 64x21x21 input map, and
-        // the patches of layer3's whole 6x6 map of 256*3*3 patches (82,944).
+        // the patches of layer3's whole 6x6 map of 256*3*3 patches (82,944), then room for
+        // four f16 rows of layer4's 512*3*3 widened to f32 (`nn::conv`).
         for v in [Variant::Byol, Variant::Cawm] {
             let l = Layout::new(&ModelArch::new(Preset::Paper, v));
             assert_eq!(l.odd, 64 * 42 * 42);
             assert_eq!(l.patches - l.odd, 64 * 21 * 21);
-            assert_eq!(l.x - l.patches, 36 * 2304);
+            assert_eq!(l.x - l.patches, 36 * 2304 + 4 * 4608);
         }
         let p = Layout::new(&ModelArch::new(Preset::Paper, Variant::Byol));
         assert_eq!(p.total - p.x, 640 + 512 + 512 + 2048 + 81);

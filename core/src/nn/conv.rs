@@ -10,7 +10,7 @@
 //! observation is never converted as a whole, and a scene can be read in place of its glimpse.
 
 use super::activation::relu;
-use super::elem::Elem;
+use super::elem::{Elem, F32};
 use super::input::{self, valid_range};
 use super::kernel::{CONV_MR, Kernels, multiversion};
 use super::packed_conv;
@@ -230,6 +230,25 @@ multiversion! { K =>
     }
 }
 
+/// f32 values a convolution of `kk`-long weight rows needs beyond its patches to widen f16
+/// rows once per pass ([`conv2d`]): one tile's `CONV_MR` rows.
+pub(crate) const fn widened_len(kk: usize) -> usize {
+    CONV_MR * kk
+}
+
+/// Output rows per pass over the weights that `len` f32 of patches hold (at least one).
+const fn rows_per_pass(len: usize, os: usize, kk: usize) -> usize {
+    let rows = len / if os * kk > 0 { os * kk } else { 1 };
+    let most = if os > 0 { os } else { 1 };
+    if rows < 1 {
+        1
+    } else if rows > most {
+        most
+    } else {
+        rows
+    }
+}
+
 #[inline(always)]
 fn conv_e<E: Elem, K: Kernels>(
     layer: &ConvLayer,
@@ -245,11 +264,25 @@ fn conv_e<E: Elem, K: Kernels>(
     // As many output rows per pass as `patches` holds: each pass streams all the weights once,
     // which dominates the small maps of deep layers (ResNet-18's 6x6 and 3x3). A dot product's
     // bits do not depend on its tile, so the result does not depend on the row count.
-    let rows_per_pass = (patches.len() / (os * kk).max(1)).clamp(1, os.max(1));
+    let passes_rows = rows_per_pass(patches.len(), os, kk);
+    // f16 rows widened once per pass into the end of `patches` (on the paths that set
+    // `Kernels::WIDEN_F16`), where that costs no pass: the tiles then load f32 as the f32 layer
+    // does, instead of converting each weight once per tile of positions (ResNet-18's 3x3
+    // layers at 21x21: 147 times a pass on AVX2). Widening is exact: the bits do not change.
+    let widen = K::WIDEN_F16
+        && E::SIZE == 2
+        && patches.len() >= os * kk + widened_len(kk)
+        && rows_per_pass(patches.len() - widened_len(kk), os, kk) == passes_rows;
+    let (patches, wide) = if widen {
+        let at = patches.len() - widened_len(kk);
+        patches.split_at_mut(at)
+    } else {
+        (patches, &mut [][..])
+    };
     let oc = layer.out_channels;
     let mut oy = 0;
     while oy < os {
-        let rows = rows_per_pass.min(os - oy);
+        let rows = passes_rows.min(os - oy);
         let group = &mut patches[..rows * os * kk];
         for (r, row_patches) in group.chunks_exact_mut(os * kk).enumerate() {
             fill_patches(layer, input, oy + r, os, row_patches);
@@ -264,10 +297,14 @@ fn conv_e<E: Elem, K: Kernels>(
             plane: os * os,
             epilogue,
         };
-        oy += rows_per_pass;
+        oy += passes_rows;
         let mut o = 0;
         while o + CONV_MR <= oc {
-            rows.run::<E, K, CONV_MR>(o, out);
+            if widen {
+                rows.run_widened::<E, K>(o, wide, out);
+            } else {
+                rows.run::<E, K, CONV_MR>(o, out);
+            }
             o += CONV_MR;
         }
         while o < oc {
@@ -291,13 +328,38 @@ struct Rows<'a> {
 }
 
 impl Rows<'_> {
-    /// Output channels `o0..o0 + MR` at every position of the rows, `K::CONV_NR` positions per
-    /// tile (then one smaller tile for the rest).
+    /// Output channels `o0..o0 + MR` at every position of the rows.
     #[inline(always)]
     fn run<E: Elem, K: Kernels, const MR: usize>(&self, o0: usize, out: &mut [f32]) {
         let row = self.kk * E::SIZE;
         let w: [&[u8]; MR] = core::array::from_fn(|m| &self.w[(o0 + m) * row..(o0 + m + 1) * row]);
         let bias: [f32; MR] = core::array::from_fn(|m| E::load(&self.b[(o0 + m) * E::SIZE..]));
+        self.tiles::<E, K, MR>(w, bias, o0, out);
+    }
+
+    /// [`Rows::run`] of `CONV_MR` channels from their rows widened to f32 into `wide`
+    /// (`widened_len(kk)` values) first.
+    #[inline(always)]
+    fn run_widened<E: Elem, K: Kernels>(&self, o0: usize, wide: &mut [f32], out: &mut [f32]) {
+        let (kk, row) = (self.kk, self.kk * E::SIZE);
+        let wide = &mut wide[..CONV_MR * kk];
+        K::widen::<E>(&self.w[o0 * row..(o0 + CONV_MR) * row], wide);
+        let bytes: &[u8] = bytemuck::cast_slice(wide);
+        let w: [&[u8]; CONV_MR] = core::array::from_fn(|m| &bytes[m * kk * 4..(m + 1) * kk * 4]);
+        let bias: [f32; CONV_MR] = core::array::from_fn(|m| E::load(&self.b[(o0 + m) * E::SIZE..]));
+        self.tiles::<F32, K, CONV_MR>(w, bias, o0, out);
+    }
+
+    /// The `MR` channels of rows `w` at every position, `K::CONV_NR` positions per tile (then
+    /// one smaller tile for the rest).
+    #[inline(always)]
+    fn tiles<E: Elem, K: Kernels, const MR: usize>(
+        &self,
+        w: [&[u8]; MR],
+        bias: [f32; MR],
+        o0: usize,
+        out: &mut [f32],
+    ) {
         let mut ox = 0;
         while ox < self.positions {
             let left = self.positions - ox;
@@ -440,6 +502,73 @@ mod tests {
         // patches of room (a pass of several rows).
         let layer = ConvLayer::new(3, 16, 4, 2);
         crate::nn::kernel::for_each_path("packed conv", |_| matches_the_reference(layer, 12, 2));
+    }
+
+    /// f16 rows widened once per pass (room for them after the patches, on the paths that
+    /// widen) give the bits of converting them in every tile (no room), with each epilogue;
+    /// and the output is the reference convolution of the f16-rounded weights.
+    #[test]
+    fn f16_rows_widened_once_per_pass_give_the_bits_of_converting_in_the_tile() {
+        crate::nn::kernel::for_each_path("f16 conv, widened rows", |_| widened_equals_tiled());
+    }
+
+    fn widened_equals_tiled() {
+        // 9 output channels: two 4-channel tiles from widened rows, one channel as before.
+        let layer = ConvLayer {
+            in_channels: 6,
+            out_channels: 9,
+            kernel: 3,
+            stride: 1,
+            padding: 1,
+        };
+        let (side, mut rng) = (7, Rng::seed(21));
+        let x: Vec<f32> = (0..6 * side * side).map(|_| rng.next_f32() - 0.5).collect();
+        let w: Vec<f32> = (0..layer.weight_len())
+            .map(|_| rng.next_f32() - 0.5)
+            .collect();
+        let b: Vec<f32> = (0..9).map(|_| rng.next_f32() - 0.5).collect();
+        let skip: Vec<f32> = (0..9 * side * side).map(|_| rng.next_f32() - 0.5).collect();
+        let half = |v: &[f32]| -> Vec<u8> {
+            v.iter()
+                .flat_map(|&f| half::f16::from_f32(f).to_bits().to_le_bytes())
+                .collect()
+        };
+        let (wb, bb) = (half(&w), half(&b));
+        let wt = crate::weights::Tensor::test_new(crate::weights::DType::F16, &wb);
+        let bt = crate::weights::Tensor::test_new(crate::weights::DType::F16, &bb);
+        let input = Input::Chw { data: &x, side };
+        let (os, kk) = (side, 6 * 9);
+        for epilogue in [Epilogue::Relu, Epilogue::Identity, Epilogue::AddRelu(&skip)] {
+            let run = |room: usize| {
+                let mut patches = vec![f32::NAN; room];
+                let mut out = vec![f32::NAN; 9 * os * os];
+                conv2d(&layer, &input, wt, bt, epilogue, &mut patches, &mut out);
+                out
+            };
+            // Two rows a pass either way; the second has room for the widened rows.
+            let tiled = run(2 * os * kk);
+            let widened = run(2 * os * kk + widened_len(kk));
+            let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&widened), bits(&tiled), "{epilogue:?}");
+        }
+        // And the layer is the convolution (weights as f16 rounds them).
+        let w16: Vec<f32> = w.iter().map(|&v| half::f16::from_f32(v).to_f32()).collect();
+        let b16: Vec<f32> = b.iter().map(|&v| half::f16::from_f32(v).to_f32()).collect();
+        let expected = conv_ref(&layer, &x, side, &w16, &b16);
+        let mut patches = vec![f32::NAN; 2 * os * kk + widened_len(kk)];
+        let mut out = vec![f32::NAN; expected.len()];
+        conv2d(
+            &layer,
+            &input,
+            wt,
+            bt,
+            Epilogue::Relu,
+            &mut patches,
+            &mut out,
+        );
+        for (a, e) in out.iter().zip(&expected) {
+            assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "{a} vs {e}");
+        }
     }
 
     fn conv_matches_the_reference() {

@@ -56,6 +56,25 @@ pub(crate) trait Kernels {
         w: [&[i8]; MR],
         x: [&[u8]; NR],
     ) -> [[i32; NR]; MR];
+    /// Whether f16 convolutions widen their weight rows once per pass ([`Kernels::widen`])
+    /// instead of converting them in every tile (`nn::conv`): AVX2, where that measured 0.77x
+    /// for `paper` f16. The portable path measured no gain, and AVX-512 (16-wide conversion,
+    /// f16 already faster than f32 there) was not measured with it.
+    const WIDEN_F16: bool = false;
+    /// `dst[i]` = element `i` of `src` (little-endian `E`s, `dst.len()` of them) as f32,
+    /// exactly: a layer's f16 weight rows widened once for many tiles (`nn::conv`).
+    #[inline(always)]
+    fn widen<E: Elem>(src: &[u8], dst: &mut [f32]) {
+        let mut blocks = dst.chunks_exact_mut(8);
+        let mut from = src.chunks_exact(8 * E::SIZE);
+        for (d, s) in (&mut blocks).zip(&mut from) {
+            d.copy_from_slice(&E::load_block::<8>(s));
+        }
+        let rest = from.remainder().chunks_exact(E::SIZE);
+        for (d, s) in blocks.into_remainder().iter_mut().zip(rest) {
+            *d = E::load(s);
+        }
+    }
     /// Whether the convolutions that can run packed (`nn::packed_conv`) do on this path.
     const PACKED_CONV: bool = false;
     /// `out[n][j] = sum over taps t of w[t][j] * x[bases[n] + offset(t)]`: 16 output channels
@@ -323,6 +342,31 @@ mod tests {
             check::<K, F16, 16, 3, 1>(&c.b16, &c, "f16");
         }
         f16_exact::<K>();
+        widen_exact::<K>();
+    }
+
+    /// `widen` gives every finite half's exact f32 (the tiles' own conversion), and f32s as
+    /// they are, for lengths around the lane boundaries.
+    fn widen_exact<K: Kernels>() {
+        let halves: Vec<u16> = (0..=u16::MAX)
+            .filter(|&h| half::f16::from_bits(h).is_finite())
+            .collect();
+        let bytes: Vec<u8> = halves.iter().flat_map(|h| h.to_le_bytes()).collect();
+        let mut wide = std::vec![f32::NAN; halves.len()];
+        K::widen::<F16>(&bytes, &mut wide);
+        for (&h, &v) in halves.iter().zip(&wide) {
+            let want = half::f16::from_bits(h).to_f32();
+            assert_eq!(v.to_bits(), want.to_bits(), "{} {h:#06x}", K::PATH);
+        }
+        for len in LENS {
+            let mut out = std::vec![f32::NAN; len];
+            K::widen::<F16>(&bytes[2..2 + 2 * len], &mut out);
+            assert_eq!(out, wide[1..1 + len], "{} f16 len {len}", K::PATH);
+            let w: Vec<f32> = (0..len).map(|i| i as f32 - 0.5).collect();
+            let b: Vec<u8> = w.iter().flat_map(|v| v.to_le_bytes()).collect();
+            K::widen::<F32>(&b, &mut out);
+            assert_eq!(out, w, "{} f32 len {len}", K::PATH);
+        }
     }
 
     /// Unit activations: each product is the weight itself, so a wrong conversion shows.

@@ -23,7 +23,7 @@
 //! each kind's convolution is its own kernel, dispatched per SIMD path as before
 //! (`nn::kernel_path`), so sharing the walk costs nothing at run time.
 
-use super::conv::{Epilogue, conv2d};
+use super::conv::{Epilogue, conv2d, widened_len};
 use super::input::Input;
 use super::pool::{global_avg_pool, max_pool2d};
 use crate::model::{ConvLayer, ResNetArch};
@@ -34,18 +34,20 @@ const fn max(a: usize, b: usize) -> usize {
 }
 
 /// The f32 lengths of the regions a forward pass needs on a `side x side` input:
-/// `[scratch, map, patches]` (see the module docs). `patches` holds the im2col patches of the
+/// `[scratch, map, patches, widened]` (see the module docs; `widened`: what f16 weight rows
+/// widened once per pass need beyond the patches, `nn::conv::widened_len` of the longest row). `patches` holds the im2col patches of the
 /// whole output map of every convolution of stages 3 and 4 (layer3's 36 x 2304 = 82,944 f32,
 /// 332 KB, on 84x84): each convolution there, whose weights (10.5 M of ResNet-18's 11.2 M) are
 /// used by only 36 or 9 positions, then streams them once instead of once per output row
 /// (6 or 3 times). The earlier layers get 6 to 13 output rows per pass from the same room.
-pub(crate) const fn regions(resnet: &ResNetArch, side: usize) -> [usize; 3] {
+pub(crate) const fn regions(resnet: &ResNetArch, side: usize) -> [usize; 4] {
     let stem = resnet.stem;
     let s = stem.out_size(side);
     let stem_out = stem.out_channels * s * s;
     let mut side = ResNetArch::pool_out_size(s);
     let mut map = stem.out_channels * side * side;
     let mut patches = s * stem.in_channels * stem.kernel * stem.kernel;
+    let mut row = stem.in_channels * stem.kernel * stem.kernel;
     let mut stage = 0;
     while stage < 4 {
         let mut block = 0;
@@ -56,6 +58,7 @@ pub(crate) const fn regions(resnet: &ResNetArch, side: usize) -> [usize; 3] {
             let k1 = b.conv1.in_channels * b.conv1.kernel * b.conv1.kernel;
             let k2 = b.conv2.in_channels * b.conv2.kernel * b.conv2.kernel;
             patches = max(patches, os * max(k1, k2));
+            row = max(row, max(k1, k2));
             if stage >= 2 {
                 // The whole map's patches of the deep stages (see `regions`).
                 patches = max(patches, os * os * max(k1, k2));
@@ -68,7 +71,7 @@ pub(crate) const fn regions(resnet: &ResNetArch, side: usize) -> [usize; 3] {
         }
         stage += 1;
     }
-    [max(stem_out, 2 * map), map, patches]
+    [max(stem_out, 2 * map), map, patches, widened_len(row)]
 }
 
 /// What ends one convolution of the trunk, in the trunk's terms (each element kind maps it to
@@ -172,7 +175,7 @@ pub(crate) fn resnet18<K: ResNetOps>(
     patches: &mut [K::Patch],
     out: &mut [K::Pooled],
 ) {
-    let [_, map_len, _] = regions(resnet, side);
+    let [_, map_len, _, _] = regions(resnet, side);
     let stem = resnet.stem;
     let s = stem.out_size(side);
     let ch = stem.out_channels;

@@ -25,6 +25,28 @@ unsafe fn load_w<E: Elem>(p: *const u8) -> __m256 {
     }
 }
 
+/// `Kernels::widen` by `vcvtph2ps` (`F16`) or a copy (`F32`), 8 values at a time, then the
+/// rest one by one.
+#[inline(always)]
+pub(crate) fn widen<E: Elem>(src: &[u8], dst: &mut [f32]) {
+    assert!(
+        src.len() >= dst.len() * E::SIZE,
+        "widen: source shorter than destination"
+    );
+    let blocks = dst.len() / 8;
+    for b in 0..blocks {
+        // SAFETY: `b < dst.len() / 8`: elements `8b..8b + 8` are inside `dst` and, by the
+        // assert, inside `src`; both accesses are unaligned.
+        unsafe {
+            let v = load_w::<E>(src.as_ptr().add(b * 8 * E::SIZE));
+            _mm256_storeu_ps(dst.as_mut_ptr().add(b * 8), v);
+        }
+    }
+    for i in blocks * 8..dst.len() {
+        dst[i] = E::load(&src[i * E::SIZE..]);
+    }
+}
+
 /// Sum of the 8 lanes in a fixed order (halves, then quarters, ...).
 #[inline(always)]
 fn reduce(v: __m256) -> f32 {

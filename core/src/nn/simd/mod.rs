@@ -37,6 +37,11 @@ mod paths {
 
     impl Kernels for Avx2 {
         const PATH: KernelPath = KernelPath::Avx2;
+        const WIDEN_F16: bool = true;
+        #[inline(always)]
+        fn widen<E: Elem>(src: &[u8], dst: &mut [f32]) {
+            super::avx2::widen::<E>(src, dst)
+        }
         const CONV_NR: usize = 3;
         #[inline(always)]
         fn dot_tile<E: Elem, const PL: usize, const MR: usize, const NR: usize>(
