@@ -29,11 +29,13 @@
 //! - per run (`runs[]`): `auc` (`null` without a periodic evaluation) and `auc_evals`;
 //! - per variant (`variants[]`): `auc_mean`, `auc_ci95` (95% CI half-width, t distribution over
 //!   seeds, as `success_ci95`) and `auc_runs` (the runs they are over);
-//! - `paired[]`: for every variant but byol, `variant - byol` on the same seed
-//!   ([`paired_difference`]): `pairs`, `success_diff_mean`, `success_diff_ci95`, `auc_pairs`,
-//!   `auc_diff_mean`, `auc_diff_ci95`, and `per_seed[]` (`seed`, `success`, `auc`).
+//! - `paired[]`: for every variant but byol, `variant - byol` on the same seed, then for every
+//!   variant but byol and the oracle, `variant - oracle` (the paper's CaWM ~ oracle)
+//!   ([`paired_difference`]): `variant`, `baseline`, `pairs`, `success_diff_mean`,
+//!   `success_diff_ci95`, `auc_pairs`, `auc_diff_mean`, `auc_diff_ci95`, and `per_seed[]`
+//!   (`seed`, `success`, `auc`).
 //!
-//! `summary.csv` has `auc_runs,auc_mean,auc_ci95` columns and one `VARIANT - byol (paired)` row
+//! `summary.csv` has `auc_runs,auc_mean,auc_ci95` columns and one `VARIANT - BASELINE (paired)` row
 //! per difference (`runs` = pairs, `success_*` and `auc_*` = the differences). A run without a
 //! periodic evaluation (e.g. made with `eval_every_episodes` above its length) has no AUC; the
 //! summary names it, and a variant's AUC over fewer runs than its final success says so. AUCs
@@ -417,7 +419,7 @@ pub struct SeedDifference {
 pub struct PairedDifference {
     /// The variant.
     pub variant: String,
-    /// The baseline it is compared with (`byol`).
+    /// The reference it is compared with (`byol` or `oracle`).
     pub baseline: String,
     /// Seeds with both runs finished (the final-success statistics are over these).
     pub pairs: usize,
@@ -869,8 +871,8 @@ pub struct Summary {
     pub random_mean_steps: Option<f64>,
     /// See `random_success_rate`.
     pub optimal_mean_steps: Option<f64>,
-    /// Paired differences per seed, `variant - byol` for every other variant asked (empty
-    /// when byol was not asked).
+    /// Paired differences per seed: `variant - byol` for every other variant asked, then
+    /// `variant - oracle` for every variant but those two (none for a reference not asked).
     #[serde(default)]
     pub paired: Vec<PairedDifference>,
     /// Every run.
@@ -880,16 +882,31 @@ pub struct Summary {
 /// The paired baseline: every variant is compared with the same-seed run of this one.
 pub const BASELINE: &str = "byol";
 
-/// `variant - byol` for every asked variant but byol, in the order asked; empty without byol.
+/// The paper's second reference: CaWM ~ oracle says a context variant should match the
+/// same-seed run of the oracle, so every variant but the two references is compared with it too.
+pub const ORACLE: &str = "oracle";
+
+/// `variant - byol` for every asked variant but byol, then `variant - oracle` for every asked
+/// variant but byol and the oracle, each in the order asked; a reference that was not asked
+/// gives none.
 fn paired_section(variants: &[String], outcomes: &[RunOutcome]) -> Vec<PairedDifference> {
-    if !variants.iter().any(|v| v == BASELINE) {
-        return Vec::new();
+    let asked = |r: &str| variants.iter().any(|v| v == r);
+    let mut section = Vec::new();
+    for (reference, skip) in [
+        (BASELINE, [BASELINE, BASELINE]),
+        (ORACLE, [BASELINE, ORACLE]),
+    ] {
+        if !asked(reference) {
+            continue;
+        }
+        section.extend(
+            variants
+                .iter()
+                .filter(|v| !skip.contains(&v.as_str()))
+                .map(|v| paired_difference(outcomes, v, reference)),
+        );
     }
-    variants
-        .iter()
-        .filter(|v| *v != BASELINE)
-        .map(|v| paired_difference(outcomes, v, BASELINE))
-        .collect()
+    section
 }
 
 fn ci(x: Option<f64>) -> String {
@@ -1484,13 +1501,29 @@ mod tests {
         assert_eq!(p.per_seed[2].auc, None);
         let variants: Vec<String> = ["cawm", "byol", "oracle"].map(String::from).to_vec();
         let section = paired_section(&variants, &runs);
-        assert_eq!(section.len(), 2);
+        let names: Vec<(&str, &str)> = section
+            .iter()
+            .map(|p| (p.variant.as_str(), p.baseline.as_str()))
+            .collect();
         assert_eq!(
-            (section[1].variant.as_str(), section[1].pairs),
-            ("oracle", 0)
+            names,
+            [("cawm", "byol"), ("oracle", "byol"), ("cawm", "oracle")]
         );
+        assert_eq!(section[1].pairs, 0);
         assert_eq!(section[1].success_diff_mean, None);
         assert!(paired_section(&variants[..1], &runs).is_empty());
+        // Without byol, the oracle is still a reference; without either, no pairs.
+        let no_byol: Vec<String> = ["cawm", "oracle", "noise"].map(String::from).to_vec();
+        let names: Vec<(String, String)> = paired_section(&no_byol, &runs)
+            .into_iter()
+            .map(|p| (p.variant, p.baseline))
+            .collect();
+        assert_eq!(
+            names,
+            [("cawm", "oracle"), ("noise", "oracle")].map(|(a, b)| (a.into(), b.into()))
+        );
+        let neither: Vec<String> = ["cawm", "noise"].map(String::from).to_vec();
+        assert!(paired_section(&neither, &runs).is_empty());
     }
 
     /// A finished run folder as `train` leaves it: config, final evaluation, and (unless
