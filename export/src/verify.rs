@@ -17,7 +17,8 @@
 //!    success rate and mean steps-to-target (failures count 25), beside burn's, and the wall
 //!    time of each decision (p50, p99, max; one thread, on whatever else the machine runs).
 //!
-//! Bars (issue 5): `f32` error at most 1e-4 and the same actions (a disagreement where burn's
+//! Bars (issue 5): `f32` error at most 1e-4 (logits, and the episode's `c_task` where the core
+//! holds one in f32: issue 12) and the same actions (a disagreement where burn's
 //! two logits are within 1e-4 of the scale of each other is a tie, reported as such, and not a
 //! failure); `f16` at least 99% agreement; `q8` at least 97% and a closed-loop success rate
 //! within 2 points of the core's `f32`.
@@ -82,6 +83,11 @@ pub struct PrecisionReport {
     pub max_rel_logit_err: f64,
     /// Mean per-step relative logit error.
     pub mean_rel_logit_err: f64,
+    /// Largest per-episode error of the core's `c_task` against burn's, relative to burn's
+    /// scale as the logit error is (`cawm`: the context the core infers from `o_0`; `oracle`
+    /// and `noise`: the row or draw it was given); `None` for `byol` and for q8, whose context
+    /// is integer inside the core. Part of the f32 bar.
+    pub max_rel_context_err: Option<f64>,
     /// Fraction of steps where the core's argmax is burn's.
     pub action_agreement: f64,
     /// Steps where they differ.
@@ -172,8 +178,12 @@ pub fn verify(
         };
         let (bar, pass) = match precision {
             Precision::F32 => (
-                format!("max rel logit err <= {F32_MAX_REL_ERR:e}, same actions (ties aside)"),
+                format!(
+                    "max rel logit (and context) err <= {F32_MAX_REL_ERR:e}, same actions \
+                     (ties aside)"
+                ),
                 parity.max_rel_err <= F32_MAX_REL_ERR
+                    && parity.max_context_err.is_none_or(|e| e <= F32_MAX_REL_ERR)
                     && parity.disagreements == parity.tie_disagreements,
             ),
             Precision::F16 => (
@@ -204,6 +214,7 @@ pub fn verify(
             steps,
             max_rel_logit_err: parity.max_rel_err,
             mean_rel_logit_err: parity.sum_rel_err / steps.max(1) as f64,
+            max_rel_context_err: parity.max_context_err,
             action_agreement: agreement,
             disagreements: parity.disagreements,
             tie_disagreements: parity.tie_disagreements,
@@ -239,6 +250,7 @@ pub fn verify(
 #[derive(Clone, Copy, Debug, Default)]
 struct Parity {
     max_rel_err: f64,
+    max_context_err: Option<f64>,
     sum_rel_err: f64,
     disagreements: usize,
     tie_disagreements: usize,
@@ -269,7 +281,14 @@ fn compare(
                 return;
             }
             let decided = if t == 0 {
-                begin(&mut agent, obs, e.task, &e.context).and_then(|()| agent.decide(obs))
+                begin(&mut agent, obs, e.task, &e.context).and_then(|()| {
+                    let core = agent.context();
+                    if !core.is_empty() && core.len() == e.context.len() {
+                        let err = rel_err(core, &e.context);
+                        p.max_context_err = Some(p.max_context_err.map_or(err, |m| m.max(err)));
+                    }
+                    agent.decide(obs)
+                })
             } else {
                 agent.decide(obs)
             };
@@ -424,6 +443,9 @@ pub fn format_table(reports: &[PrecisionReport]) -> String {
             if r.pass { "PASS" } else { "FAIL" },
             r.bar
         ));
+        if let Some(e) = r.max_rel_context_err {
+            s.push_str(&format!("          c_task max rel err {e:.2e}\n"));
+        }
         if r.disagreements > 0 {
             s.push_str(&format!(
                 "          {} of {} steps disagree ({} at ties)\n",

@@ -33,6 +33,8 @@ fn context_variants_meet_the_parity_bars() {
         assert_eq!(r["variant"], variant.name());
         assert_eq!(r["pass"], true, "{variant} f32: {r}");
         assert!(r["max_rel_logit_err"].as_f64().unwrap() <= 1e-4, "{r}");
+        // Each episode's c_task: inferred (cawm), the task's row (oracle), burn's draw (noise).
+        assert!(r["max_rel_context_err"].as_f64().unwrap() <= 1e-4, "{r}");
         // Closed loop on its own actions and context: burn's argmax evaluation exactly.
         assert_eq!(r["core_success_rate"], r["burn_success_rate"], "{r}");
         let r = verify(&run, "f16");
@@ -42,6 +44,10 @@ fn context_variants_meet_the_parity_bars() {
         assert!(
             r["action_agreement"].as_f64().unwrap() > 0.8,
             "{variant} q8: {r}"
+        );
+        assert!(
+            r["max_rel_context_err"].is_null(),
+            "q8 holds no f32 c_task: {r}"
         );
     }
 }
@@ -134,6 +140,8 @@ fn cawm_with_efficientnet_lite0_exports_and_meets_the_parity_bars() {
     let r = verify(&run, "f32");
     assert_eq!(r["pass"], true, "f32: {r}");
     assert!(r["max_rel_logit_err"].as_f64().unwrap() <= 1e-4, "{r}");
+    // The core's c_task, inferred from o_0 by the exported EfficientNet + adapter, is burn's.
+    assert!(r["max_rel_context_err"].as_f64().unwrap() <= 1e-4, "{r}");
     assert_eq!(r["core_success_rate"], r["burn_success_rate"], "{r}");
     // f16 is measured, its 99% bar not asserted: f16 storage of the 16 folded MBConv blocks
     // moves c_task by a few percent, and this 16-episode agent's near-uniform policy turns that
