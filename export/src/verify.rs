@@ -283,8 +283,13 @@ fn compare(
             let decided = if t == 0 {
                 begin(&mut agent, obs, e.task, &e.context).and_then(|()| {
                     let core = agent.context();
-                    if !core.is_empty() && core.len() == e.context.len() {
-                        let err = rel_err(core, &e.context);
+                    if !core.is_empty() {
+                        // A context of another length than burn's fails the bar, not the check.
+                        let err = if core.len() == e.context.len() {
+                            rel_err(core, &e.context)
+                        } else {
+                            f64::INFINITY
+                        };
                         p.max_context_err = Some(p.max_context_err.map_or(err, |m| m.max(err)));
                     }
                     agent.decide(obs)

@@ -891,21 +891,18 @@ pub const ORACLE: &str = "oracle";
 /// gives none.
 fn paired_section(variants: &[String], outcomes: &[RunOutcome]) -> Vec<PairedDifference> {
     let asked = |r: &str| variants.iter().any(|v| v == r);
-    let mut section = Vec::new();
-    for (reference, skip) in [
-        (BASELINE, [BASELINE, BASELINE]),
-        (ORACLE, [BASELINE, ORACLE]),
-    ] {
+    let against = |reference: &str, skip: &[&str]| -> Vec<PairedDifference> {
         if !asked(reference) {
-            continue;
+            return Vec::new();
         }
-        section.extend(
-            variants
-                .iter()
-                .filter(|v| !skip.contains(&v.as_str()))
-                .map(|v| paired_difference(outcomes, v, reference)),
-        );
-    }
+        variants
+            .iter()
+            .filter(|v| !skip.contains(&v.as_str()))
+            .map(|v| paired_difference(outcomes, v, reference))
+            .collect()
+    };
+    let mut section = against(BASELINE, &[BASELINE]);
+    section.extend(against(ORACLE, &[BASELINE, ORACLE]));
     section
 }
 

@@ -237,16 +237,8 @@ pub(crate) const fn widened_len(kk: usize) -> usize {
 }
 
 /// Output rows per pass over the weights that `len` f32 of patches hold (at least one).
-const fn rows_per_pass(len: usize, os: usize, kk: usize) -> usize {
-    let rows = len / if os * kk > 0 { os * kk } else { 1 };
-    let most = if os > 0 { os } else { 1 };
-    if rows < 1 {
-        1
-    } else if rows > most {
-        most
-    } else {
-        rows
-    }
+fn rows_per_pass(len: usize, os: usize, kk: usize) -> usize {
+    (len / (os * kk).max(1)).clamp(1, os.max(1))
 }
 
 #[inline(always)]
@@ -333,8 +325,7 @@ impl Rows<'_> {
     fn run<E: Elem, K: Kernels, const MR: usize>(&self, o0: usize, out: &mut [f32]) {
         let row = self.kk * E::SIZE;
         let w: [&[u8]; MR] = core::array::from_fn(|m| &self.w[(o0 + m) * row..(o0 + m + 1) * row]);
-        let bias: [f32; MR] = core::array::from_fn(|m| E::load(&self.b[(o0 + m) * E::SIZE..]));
-        self.tiles::<E, K, MR>(w, bias, o0, out);
+        self.tiles::<E, K, MR>(w, self.bias::<E, MR>(o0), o0, out);
     }
 
     /// [`Rows::run`] of `CONV_MR` channels from their rows widened to f32 into `wide`
@@ -346,8 +337,13 @@ impl Rows<'_> {
         K::widen::<E>(&self.w[o0 * row..(o0 + CONV_MR) * row], wide);
         let bytes: &[u8] = bytemuck::cast_slice(wide);
         let w: [&[u8]; CONV_MR] = core::array::from_fn(|m| &bytes[m * kk * 4..(m + 1) * kk * 4]);
-        let bias: [f32; CONV_MR] = core::array::from_fn(|m| E::load(&self.b[(o0 + m) * E::SIZE..]));
-        self.tiles::<F32, K, CONV_MR>(w, bias, o0, out);
+        self.tiles::<F32, K, CONV_MR>(w, self.bias::<E, CONV_MR>(o0), o0, out);
+    }
+
+    /// The biases of channels `o0..o0 + MR`.
+    #[inline(always)]
+    fn bias<E: Elem, const MR: usize>(&self, o0: usize) -> [f32; MR] {
+        core::array::from_fn(|m| E::load(&self.b[(o0 + m) * E::SIZE..]))
     }
 
     /// The `MR` channels of rows `w` at every position, `K::CONV_NR` positions per tile (then
