@@ -7,6 +7,9 @@
 //!   write them;
 //! - `foveate_1_scene`: the same from one scene (2.9 MB, which stays in L3): the cost without
 //!   the memory traffic;
+//! - `strips_20_scenes`: [`Strips::foveate`] from the same 20 scenes cut into column strips
+//!   (141 MB), the same bytes as `foveate_20_scenes` in one contiguous copy per glimpse, in
+//!   4 KB pages and (`_huge_pages`, Linux) in transparent huge pages;
 //! - `contiguous_copies_58_mb`: plain copies of the same byte count (21 168 per glimpse) from
 //!   random offsets of the same 58 MB: what the memory system gives a sequential reader, the
 //!   bound for any layout of the same pixels.
@@ -15,7 +18,7 @@
 
 use std::hint::black_box;
 
-use cawm_core::env::{Cell, NUM_CELLS, OBS_LEN, SCENE_LEN, Scene, foveate};
+use cawm_core::env::{Cell, NUM_CELLS, OBS_LEN, SCENE_LEN, STRIPS_LEN, Scene, Strips, foveate};
 use cawm_core::rng::Rng;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
@@ -56,6 +59,37 @@ fn glimpses(c: &mut Criterion) {
             })
         });
     }
+    // The strips twice: in 4 KB pages, and in 2 MB transparent huge pages (Linux; as
+    // `multifoe.VectorEnv` keeps them), which take the TLB misses out of the copies.
+    for (name, huge) in [
+        ("strips_20_scenes", false),
+        ("strips_20_scenes_huge_pages", true),
+    ] {
+        if huge && !cfg!(target_os = "linux") {
+            continue;
+        }
+        let mut buf = vec![0u8; SCENES * STRIPS_LEN + HUGE_PAGE];
+        let start = buf.as_ptr().align_offset(HUGE_PAGE).min(HUGE_PAGE);
+        let cut = &mut buf[start..start + SCENES * STRIPS_LEN];
+        if huge {
+            advise_huge_pages(cut);
+        }
+        let strips: Vec<Strips<'_>> = cut
+            .chunks_exact_mut(STRIPS_LEN)
+            .zip(&scenes)
+            .map(|(buf, scene)| Strips::cut(scene, buf).unwrap())
+            .collect();
+        let mut at = 0;
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                for (o, &(s, cell, _)) in obs.chunks_exact_mut(OBS_LEN).zip(&draws[at..]) {
+                    strips[s].foveate(cell, o.try_into().unwrap());
+                }
+                at = (at + SLOTS) % (DRAWS - SLOTS);
+                black_box(&obs);
+            })
+        });
+    }
     let mut at = 0;
     g.bench_function("contiguous_copies_58_mb", |b| {
         b.iter(|| {
@@ -68,6 +102,18 @@ fn glimpses(c: &mut Criterion) {
     });
     g.finish();
 }
+
+const HUGE_PAGE: usize = 1 << 21;
+
+/// Ask Linux for transparent huge pages under `bytes` (untouched, huge-page aligned).
+#[cfg(target_os = "linux")]
+fn advise_huge_pages(bytes: &mut [u8]) {
+    // SAFETY: madvise only changes how the kernel backs pages this buffer owns.
+    let rc = unsafe { libc::madvise(bytes.as_mut_ptr().cast(), bytes.len(), libc::MADV_HUGEPAGE) };
+    assert_eq!(rc, 0, "madvise(MADV_HUGEPAGE)");
+}
+#[cfg(not(target_os = "linux"))]
+fn advise_huge_pages(_: &mut [u8]) {}
 
 criterion_group!(benches, glimpses);
 criterion_main!(benches);

@@ -7,6 +7,8 @@ script, not a test). Random actions, observations written every step, next-step 
 `--task T` runs every env on one task (`MultiFoE-T{T}-v0`): one 2.9 MB scene, which stays in
 the L3 cache, against the 58 MB of all 20 scenes, which do not; the gap between the two is the
 cost of reading the glimpses from memory (see `cargo bench -p cawm-core --bench glimpse`).
+`VectorEnv` copies its glimpses from the scenes cut into column strips (the default); the
+`no strips` column is the same env with `strips=False` (row-by-row crops of the scenes).
 """
 
 from __future__ import annotations
@@ -129,6 +131,16 @@ def cpu_name():
         return platform.processor() or "unknown CPU"
 
 
+def huge_pages_mb():
+    """Anonymous memory of this process in transparent huge pages, MB (Linux; else None)."""
+    try:
+        with open("/proc/self/smaps_rollup") as f:
+            kb = next(int(l.split()[1]) for l in f if l.startswith("AnonHugePages:"))
+        return kb / 1024
+    except (OSError, StopIteration, ValueError):
+        return None
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=3.0, help="time per measurement")
@@ -138,8 +150,9 @@ def main():
     print(f"CPU: {cpu_name()}; Python {platform.python_version()}; numpy {np.__version__}; "
           f"tasks: {'all 20' if task is None else task}")
     check_numpy_rules()
-    print(f"{'envs':>5} {'threads':>7} {'VectorEnv':>12} {'1 thread':>12} {'SyncVectorEnv':>14} {'numpy':>12} "
-          f"{'vs 1 thr':>8} {'vs Sync':>8} {'vs numpy':>9}")
+    print(f"{'envs':>5} {'threads':>7} {'VectorEnv':>12} {'1 thread':>12} {'no strips':>12} "
+          f"{'SyncVectorEnv':>14} {'numpy':>12} {'vs 1 thr':>8} {'vs no str':>9} {'vs Sync':>8} "
+          f"{'vs numpy':>9}")
     for n in (1, 16, 64):
         actions = np.random.default_rng(0).integers(0, 81, (256, n))
         vec = multifoe.VectorEnv(n, task=task)  # threads left to the env (one per core, >= 16 envs each)
@@ -148,6 +161,12 @@ def main():
         one = multifoe.VectorEnv(n, task=task, threads=1)
         one.reset(seed=0)
         single = rate(one.step, actions, args.seconds)
+        del one
+        huge = huge_pages_mb()
+        rows = multifoe.VectorEnv(n, task=task, strips=False)
+        rows.reset(seed=0)
+        cropped = rate(rows.step, actions, args.seconds)
+        del rows
         sync = SyncVectorEnv([lambda: multifoe.MultiFoEEnv(task=task) for _ in range(n)],
                              autoreset_mode=AutoresetMode.NEXT_STEP, copy=False)
         sync.reset(seed=0)
@@ -155,9 +174,13 @@ def main():
         ref = NumpyMultiFoE(n, task=task)
         ref.reset()
         nump = rate(ref.step, actions, args.seconds)
-        print(f"{n:>5} {vec.threads:>7} {native:>12,.0f} {single:>12,.0f} {synced:>14,.0f} {nump:>12,.0f} "
-              f"{native / single:>7.2f}x {native / synced:>7.1f}x {native / nump:>8.1f}x")
+        print(f"{n:>5} {vec.threads:>7} {native:>12,.0f} {single:>12,.0f} {cropped:>12,.0f} "
+              f"{synced:>14,.0f} {nump:>12,.0f} {native / single:>7.2f}x {native / cropped:>8.2f}x "
+              f"{native / synced:>7.1f}x {native / nump:>8.1f}x")
+        del vec
     print("env steps/s (one step of one env = 1), observations written every step, best of 3 windows")
+    if huge is not None:
+        print(f"memory in transparent huge pages with two strip-cut envs alive: {huge:.0f} MB")
 
 
 if __name__ == "__main__":

@@ -40,6 +40,13 @@ class VectorEnv(GymVectorEnv):
     sub-environment is stepped exactly as on one thread, so the numbers do not depend on it. The
     rounds mode always runs on the calling thread.
 
+    ``strips=True`` (default) cuts the scenes of the tasks the environment draws into 33 column
+    strips once, at construction (7 MB per scene, 141 MB for the 20 shipped ones, in transparent
+    huge pages where Linux allows), so that each glimpse of an independent sub-environment is one
+    contiguous copy: about 1.6x faster steps when the scenes do not fit in the CPU's cache, the
+    same bytes. ``strips=False`` crops the scenes row by row and saves the memory. The rounds mode
+    always crops the scenes.
+
     ``infos`` holds arrays (with Gymnasium's ``_key`` masks): ``task``, ``cell`` ``(num_envs, 2)``,
     ``step`` and ``active``. The returned observation array is the same buffer on every call:
     copy it to keep it past the next ``step`` (or pass ``copy=True``).
@@ -55,13 +62,17 @@ class VectorEnv(GymVectorEnv):
         manifest: str | os.PathLike | None = None,
         copy: bool = False,
         threads: int | None = None,
+        strips: bool = True,
     ):
         self.tasks = load_tasks(manifest)
-        self._env = _native.VectorEnv(self.tasks, int(num_envs), task, envs_per_task, threads)
+        self._env = _native.VectorEnv(
+            self.tasks, int(num_envs), task, envs_per_task, threads, bool(strips)
+        )
         self.num_envs = int(num_envs)
         self.task = task
         self.envs_per_task = envs_per_task
         self.threads = self._env.threads
+        self.strips = self._env.strips
         self.copy = copy
         self._seeded = False
         self.single_observation_space = spaces.Box(0, 255, OBS_SHAPE, np.uint8)

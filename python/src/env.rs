@@ -15,6 +15,7 @@ use numpy::{PyArray1, PyArray3, PyArrayMethods};
 use pyo3::prelude::*;
 
 use crate::error::value_error;
+use crate::glimpses::Glimpses;
 use crate::slot::{self, Slot};
 use crate::tasks::Tasks;
 
@@ -94,7 +95,7 @@ impl Env {
         let start = start.map(slot::cell).transpose().map_err(value_error)?;
         let obs = new_obs(py, |o| {
             self.slot
-                .reset(&self.set, active, start, o)
+                .reset(Glimpses::scenes(&self.set), active, start, o)
                 .map_err(value_error)
         })?;
         self.path.clear();
@@ -112,7 +113,11 @@ impl Env {
         let action = slot::action(action).map_err(value_error)?;
         let mut step = None;
         let obs = new_obs(py, |o| {
-            step = Some(self.slot.step(&self.set, action, o).map_err(value_error)?);
+            step = Some(
+                self.slot
+                    .step(Glimpses::scenes(&self.set), action, o)
+                    .map_err(value_error)?,
+            );
             Ok(())
         })?;
         let step = step.ok_or_else(|| value_error("no step was taken"))?;

@@ -2,12 +2,10 @@
 //! the core's [`draw_round`] (a round of one), so that a single environment and each slot of
 //! the vector environment draw exactly the same tasks and start cells from the same seed.
 
-use cawm_core::assets::TaskSet;
-use cawm_core::env::{
-    Action, Cell, EnvError, Episode, Observation, Step, TaskId, draw_round, foveate,
-};
+use cawm_core::env::{Action, Cell, EnvError, Episode, Observation, Step, TaskId, draw_round};
 use cawm_core::rng::Rng;
 
+use crate::glimpses::Glimpses;
 use crate::tasks::task_parts;
 
 /// An episode, its task and the generator that draws its next task and start.
@@ -38,7 +36,7 @@ impl Slot {
     /// and write its first observation.
     pub(crate) fn reset(
         &mut self,
-        set: &TaskSet,
+        g: Glimpses<'_>,
         active: &[TaskId],
         start: Option<Cell>,
         obs: &mut Observation,
@@ -46,17 +44,16 @@ impl Slot {
         let (mut task, mut cell) = ([0; 1], [Cell::default(); 1]);
         draw_round(&mut self.rng, active, 1, &mut task, &mut cell)?;
         let start = start.unwrap_or(cell[0]);
-        let (scene, target) = task_parts(set, task[0]);
         self.task = task[0];
-        self.episode = Some(Episode::new(target, start));
-        foveate(&scene, start, obs);
+        self.episode = Some(Episode::new(task_parts(g.set, task[0]).1, start));
+        g.foveate(task[0], start, obs);
         Ok(())
     }
 
     /// One saccade by the core's rules, writing the new observation.
     pub(crate) fn step(
         &mut self,
-        set: &TaskSet,
+        g: Glimpses<'_>,
         action: Action,
         obs: &mut Observation,
     ) -> Result<Step, String> {
@@ -68,7 +65,7 @@ impl Slot {
             EnvError::EpisodeOver => "the episode has already ended: call reset()".to_string(),
             e => e.to_string(),
         })?;
-        foveate(&task_parts(set, self.task).0, step.cell, obs);
+        g.foveate(self.task, step.cell, obs);
         Ok(step)
     }
 

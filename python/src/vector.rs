@@ -23,9 +23,9 @@ use numpy::{
     PyArray1, PyArray2, PyArray4, PyArrayMethods, PyReadonlyArray1, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
-use rayon::prelude::*;
 
 use crate::error::{type_error, value_error};
+use crate::glimpses::{Cut, Glimpses};
 use crate::slot::{self, Slot};
 use crate::tasks::Tasks;
 
@@ -66,6 +66,8 @@ struct Report {
 #[pyclass(module = "multifoe._native")]
 pub struct VectorEnv {
     set: Arc<TaskSet>,
+    /// The active tasks' scenes cut into strips (independent mode, `strips=True`).
+    cut: Option<Cut>,
     active: Vec<TaskId>,
     mode: Mode,
     /// Slot `i` ended on the last step: the next step starts its next episode (rounds: every
@@ -101,7 +103,7 @@ type Block<'a> = (
 /// Step one independent slot (or start its next episode if its last one ended), writing its
 /// observation and report. The actions were checked before any slot moved.
 fn step_slot(
-    set: &TaskSet,
+    g: Glimpses<'_>,
     active: &[TaskId],
     s: &mut Slot,
     o: &mut [u8],
@@ -110,12 +112,12 @@ fn step_slot(
     action: i64,
 ) -> Result<(), String> {
     if *ended {
-        s.reset(set, active, None, as_obs(o))
+        s.reset(g, active, None, as_obs(o))
             .map_err(|e| e.to_string())?;
         *ended = false;
         *r = Report::default();
     } else {
-        let st = s.step(set, slot::action(action)?, as_obs(o))?;
+        let st = s.step(g, slot::action(action)?, as_obs(o))?;
         *ended = st.terminated || st.truncated;
         r.reward = f64::from(st.reward);
         r.terminated = st.terminated;
@@ -137,7 +139,11 @@ impl VectorEnv {
 
     /// Step every slot (the GIL released), filling `self.reports` and `obs`.
     fn step_all(&mut self, actions: &[i64], obs: &mut [u8]) -> Result<(), String> {
-        let (set, active_tasks) = (&self.set, &self.active);
+        let g = Glimpses {
+            set: &self.set,
+            cut: self.cut.as_ref(),
+        };
+        let active_tasks = &self.active;
         match &mut self.mode {
             Mode::Independent(slots) => {
                 // Check every action that will be applied before anything moves.
@@ -159,7 +165,7 @@ impl VectorEnv {
                         .zip(actions)
                         .enumerate()
                     {
-                        step_slot(set, active_tasks, s, o, r, e, a)
+                        step_slot(g, active_tasks, s, o, r, e, a)
                             .map_err(|m| format!("env {}: {m}", b * block + j))?;
                     }
                     Ok(())
@@ -167,16 +173,33 @@ impl VectorEnv {
                 // Without a pool `block` is every slot: one block on the calling thread. With
                 // one, `block` < the slot count (2 <= threads <= slots).
                 match &self.pool {
-                    Some(pool) => pool.install(|| {
-                        slots
-                            .par_chunks_mut(block)
-                            .zip(obs.par_chunks_mut(block * OBS_LEN))
-                            .zip(reports.par_chunks_mut(block))
-                            .zip(ended.par_chunks_mut(block))
-                            .zip(actions.par_chunks(block))
-                            .enumerate()
-                            .try_for_each(|(b, blk)| step_block(b, blk))
-                    })?,
+                    Some(pool) => {
+                        // The calling thread steps the first block itself while the pool's
+                        // threads step the others: one thread fewer to wake and put back to
+                        // sleep per call than handing every block to the pool. Each block
+                        // reports into its own slot, so the error raised is the first block's
+                        // whichever thread finishes first.
+                        let mut done: Vec<Result<(), String>> =
+                            vec![Ok(()); slots.len().div_ceil(block)];
+                        let mut blocks = slots
+                            .chunks_mut(block)
+                            .zip(obs.chunks_mut(block * OBS_LEN))
+                            .zip(reports.chunks_mut(block))
+                            .zip(ended.chunks_mut(block))
+                            .zip(actions.chunks(block))
+                            .zip(done.iter_mut())
+                            .enumerate();
+                        pool.in_place_scope(|scope| {
+                            let first = blocks.next();
+                            for (b, (blk, d)) in blocks {
+                                scope.spawn(move |_| *d = step_block(b, blk));
+                            }
+                            if let Some((b, (blk, d))) = first {
+                                *d = step_block(b, blk);
+                            }
+                        });
+                        done.into_iter().collect::<Result<(), String>>()?
+                    }
                     None => step_block(0, ((((slots, obs), reports), ended), actions))?,
                 }
             }
@@ -243,9 +266,11 @@ impl VectorEnv {
     /// `num_envs` slots over `tasks`; `task` fixes every episode's task; `envs_per_task`
     /// selects the rounds mode (groups of that many slots share a task); `threads` steps
     /// independent slots on that many threads (`None`: one per core, at least
-    /// [`MIN_BLOCK`] slots each; 1: the calling thread).
+    /// [`MIN_BLOCK`] slots each; 1: the calling thread); `strips` cuts the drawn tasks' scenes
+    /// into the core's column strips once (7 MB each), so that independent slots copy each
+    /// glimpse in one piece.
     #[new]
-    #[pyo3(signature = (tasks, num_envs, task=None, envs_per_task=None, threads=None))]
+    #[pyo3(signature = (tasks, num_envs, task=None, envs_per_task=None, threads=None, strips=true))]
     fn new(
         py: Python<'_>,
         tasks: &Tasks,
@@ -253,6 +278,7 @@ impl VectorEnv {
         task: Option<i64>,
         envs_per_task: Option<usize>,
         threads: Option<usize>,
+        strips: bool,
     ) -> PyResult<VectorEnv> {
         let set = tasks.set.clone();
         let active = match task {
@@ -287,8 +313,9 @@ impl VectorEnv {
             }
         };
         let pool = if threads > 1 && envs_per_task.is_none() {
+            // The calling thread is the other one (see step_all).
             let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
+                .num_threads(threads - 1)
                 .thread_name(|i| format!("multifoe-vector-{i}"))
                 .build()
                 .map_err(|e| value_error(format!("cannot start {threads} threads: {e}")))?;
@@ -296,8 +323,15 @@ impl VectorEnv {
         } else {
             None
         };
+        // The rounds mode is the core's VecEnv, which foveates its scenes itself.
+        let cut = if strips && envs_per_task.is_none() {
+            Some(py.detach(|| Cut::new(&set, &active)).map_err(value_error)?)
+        } else {
+            None
+        };
         let obs = PyArray4::<u8>::zeros(py, [num_envs, OBS_SIZE, OBS_SIZE, OBS_CHANNELS], false);
         Ok(VectorEnv {
+            cut,
             block: num_envs.div_ceil(threads),
             pool,
             set,
@@ -334,7 +368,11 @@ impl VectorEnv {
                     .zip(&seeds)
                 {
                     s.seed(seed);
-                    s.reset(&self.set, &self.active, None, as_obs(o))
+                    let g = Glimpses {
+                        set: &self.set,
+                        cut: self.cut.as_ref(),
+                    };
+                    s.reset(g, &self.active, None, as_obs(o))
                         .map_err(value_error)?;
                 }
                 self.ended.fill(false);
@@ -391,10 +429,18 @@ impl VectorEnv {
         self.step_with(py, actions.as_slice().map_err(type_error)?)
     }
 
+    /// Whether independent slots copy their glimpses from strips.
+    #[getter(strips)]
+    fn get_strips(&self) -> bool {
+        self.cut.is_some()
+    }
+
     /// Threads that step the slots (1: the calling thread).
     #[getter(threads)]
     fn get_threads(&self) -> usize {
-        self.pool.as_ref().map_or(1, |p| p.current_num_threads())
+        self.pool
+            .as_ref()
+            .map_or(1, |p| p.current_num_threads() + 1)
     }
 
     /// Number of slots.

@@ -16,6 +16,7 @@ def test_independent_slots_equal_single_envs_in_lockstep():
     n, seed, steps = 6, 17, 120
     vec = multifoe.VectorEnv(n)
     assert vec.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    assert vec.strips  # the default: glimpses from strips, the singles crop the scenes
     singles = [multifoe.MultiFoEEnv() for _ in range(n)]
     obs, infos = vec.reset(seed=seed)
     ended = [False] * n
@@ -39,6 +40,24 @@ def test_independent_slots_equal_single_envs_in_lockstep():
             assert infos["task"][i] == info["task"] and tuple(infos["cell"][i]) == info["cell"]
             assert infos["step"][i] == info["step"]
     assert episodes_ended > n, "the run crossed autoresets"
+
+
+@pytest.mark.parametrize("task", [None, 5])
+def test_strips_give_the_bytes_of_row_crops(task):
+    # task=5 cuts one scene: its strips are the buffer's first block, not the task's index.
+    n, steps = 8, 80
+    fast = multifoe.VectorEnv(n, task=task)
+    rows = multifoe.VectorEnv(n, task=task, strips=False)
+    assert fast.strips and not rows.strips
+    a, _ = fast.reset(seed=3)
+    b, _ = rows.reset(seed=3)
+    assert np.array_equal(a, b)
+    for act in actions_for(np.random.default_rng(1), n, steps):
+        a, ra, *_, ia = fast.step(act)
+        b, rb, *_, ib = rows.step(act)
+        assert np.array_equal(a, b) and np.array_equal(ra, rb)
+        assert np.array_equal(ia["cell"], ib["cell"]) and np.array_equal(ia["task"], ib["task"])
+    assert not multifoe.VectorEnv(4, envs_per_task=2).strips  # rounds crop the scenes
 
 
 def test_native_vector_equals_gymnasium_sync_vector_env():

@@ -11,7 +11,8 @@ pub const OBS_LEN: usize = OBS_SIZE * OBS_SIZE * OBS_CHANNELS;
 /// One observation: RGB, row-major, HWC, `u8`.
 pub type Observation = [u8; OBS_LEN];
 
-const ROW_BYTES: usize = OBS_SIZE * OBS_CHANNELS;
+/// Bytes in one row of a glimpse (`84 * 3`).
+pub(super) const ROW_BYTES: usize = OBS_SIZE * OBS_CHANNELS;
 
 /// A borrowed 1200x800 RGB scene (row-major, HWC), its length checked once at construction.
 #[derive(Clone, Copy, Debug)]
@@ -60,10 +61,17 @@ impl<'a> Scene<'a> {
 /// # Ok::<(), cawm_core::env::EnvError>(())
 /// ```
 pub fn foveate(scene: &Scene<'_>, cell: Cell, out: &mut Observation) {
-    let (x0, y0) = cell.crop_origin();
+    crop(scene, cell.crop_origin(), out);
+}
+
+/// Write the `out.len() / ROW_BYTES` rows of 84 pixels whose top-left pixel is `(x0, y0)` into
+/// `out`, pixels outside the scene set to 0: a glimpse, or (in [`super::strips`]) the whole
+/// column under one grid column's glimpses.
+pub(super) fn crop(scene: &Scene<'_>, (x0, y0): (i32, i32), out: &mut [u8]) {
+    let rows = (out.len() / ROW_BYTES) as i32;
     // Rows of the crop inside the scene: [top, bottom); the rest is padding.
-    let top = (-y0).clamp(0, OBS_SIZE as i32) as usize;
-    let bottom = (SCENE_HEIGHT as i32 - y0).clamp(0, OBS_SIZE as i32) as usize;
+    let top = (-y0).clamp(0, rows) as usize;
+    let bottom = (SCENE_HEIGHT as i32 - y0).clamp(0, rows) as usize;
     out[..top * ROW_BYTES].fill(0);
     out[bottom * ROW_BYTES..].fill(0);
     // Valid pixel columns of the crop, as a byte range [left, left + len) of each row.
@@ -71,6 +79,9 @@ pub fn foveate(scene: &Scene<'_>, cell: Cell, out: &mut Observation) {
     let xe = (x0 + OBS_SIZE as i32).min(SCENE_WIDTH as i32);
     let left = (xs - x0) as usize * OBS_CHANNELS;
     let len = (xe - xs).max(0) as usize * OBS_CHANNELS;
+    if top >= bottom {
+        return;
+    }
     let first = ((y0 + top as i32) as usize * SCENE_WIDTH + xs as usize) * OBS_CHANNELS;
     let rows = out[top * ROW_BYTES..bottom * ROW_BYTES].chunks_exact_mut(ROW_BYTES);
     let srcs = scene.rgb[first..].chunks(SCENE_WIDTH * OBS_CHANNELS);

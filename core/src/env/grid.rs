@@ -23,6 +23,14 @@ pub struct Cell {
 }
 
 impl Cell {
+    /// The top-left cell, `(0, 0)`.
+    pub const TOP_LEFT: Cell = Cell { col: 0, row: 0 };
+    /// The bottom-right cell, `(32, 21)`.
+    pub const BOTTOM_RIGHT: Cell = Cell {
+        col: GRID_COLS - 1,
+        row: GRID_ROWS - 1,
+    };
+
     /// A cell, or [`EnvError::CellOffGrid`].
     ///
     /// ```
