@@ -4,8 +4,9 @@
 //! Everything here calls into `cawm-core`, where the rules, the network and the weight format
 //! are written once: [`tasks`] (the shipped or a user's task set), [`slot`] (one episode with
 //! its own generator), [`glimpses`] (from the scenes or their strips), [`env`] (the single
-//! environment), [`vector`] (the native vector environment), [`agent`] (the core's `Agent` on a weight file). Bad input from Python is
-//! validated and raised as `ValueError` / `TypeError` with the core's message ([`error`]).
+//! environment), [`vector`] (the native vector environment), [`agent`] (the core's `Agent` on a
+//! weight file). Bad input from Python is validated and raised as `ValueError` / `TypeError`
+//! with the core's message ([`error`]).
 
 mod agent;
 mod array;
