@@ -40,12 +40,13 @@ class VectorEnv(GymVectorEnv):
     sub-environment is stepped exactly as on one thread, so the numbers do not depend on it. The
     rounds mode always runs on the calling thread.
 
-    ``strips=True`` (default) cuts the scenes of the tasks the environment draws into 33 column
-    strips once, at construction (7 MB per scene, 141 MB for the 20 shipped ones, in transparent
-    huge pages where Linux allows), so that each glimpse of an independent sub-environment is one
-    contiguous copy: about 1.6x faster steps when the scenes do not fit in the CPU's cache, the
-    same bytes. ``strips=False`` crops the scenes row by row and saves the memory. The rounds mode
-    always crops the scenes.
+    ``strips=True`` cuts the scenes of the tasks the environment draws into 33 column strips once,
+    at construction (7 MB per scene, 141 MB for the 20 shipped ones, in transparent huge pages
+    where Linux allows), so that each glimpse of an independent sub-environment is one contiguous
+    copy: about 1.4-1.8x faster steps when the scenes do not fit in the CPU's cache, the same
+    bytes. ``strips=False`` crops the scenes row by row and saves the memory. ``strips=None`` (the
+    default) cuts them while they take at most 1 GiB (150 scenes). The rounds mode always crops
+    the scenes (``strips=True`` with ``envs_per_task`` is a ``ValueError``).
 
     ``infos`` holds arrays (with Gymnasium's ``_key`` masks): ``task``, ``cell`` ``(num_envs, 2)``,
     ``step`` and ``active``. The returned observation array is the same buffer on every call:
@@ -62,11 +63,12 @@ class VectorEnv(GymVectorEnv):
         manifest: str | os.PathLike | None = None,
         copy: bool = False,
         threads: int | None = None,
-        strips: bool = True,
+        strips: bool | None = None,
     ):
         self.tasks = load_tasks(manifest)
         self._env = _native.VectorEnv(
-            self.tasks, int(num_envs), task, envs_per_task, threads, bool(strips)
+            self.tasks, int(num_envs), task, envs_per_task, threads,
+            None if strips is None else bool(strips),
         )
         self.num_envs = int(num_envs)
         self.task = task

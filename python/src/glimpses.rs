@@ -13,6 +13,10 @@ use crate::tasks::task_parts;
 /// back them with huge pages, which takes the TLB misses out of the copies.
 const HUGE_PAGE: usize = 1 << 21;
 
+/// The most memory `strips=None` (the default) spends on strips: 1 GiB, 150 scenes; a larger
+/// manifest crops its scenes unless `strips=True` asks for them.
+pub(crate) const AUTO_MAX_BYTES: usize = 1 << 30;
+
 /// The strips of the tasks an environment draws from, in one buffer.
 pub(crate) struct Cut {
     buf: Vec<u8>,
@@ -23,17 +27,14 @@ pub(crate) struct Cut {
 }
 
 impl Cut {
+    /// Bytes the strips of `active` take.
+    pub(crate) fn len_for(set: &TaskSet, active: &[TaskId]) -> usize {
+        blocks(set, active).1 * STRIPS_LEN
+    }
+
     /// Cut the scenes of `active` (each once) into strips.
     pub(crate) fn new(set: &TaskSet, active: &[TaskId]) -> Result<Cut, String> {
-        let mut block = vec![None; set.len()];
-        let mut n = 0;
-        for &t in active {
-            let b = &mut block[t as usize];
-            if b.is_none() {
-                *b = Some(n);
-                n += 1;
-            }
-        }
+        let (block, n) = blocks(set, active);
         let len = n * STRIPS_LEN;
         // Zeroed memory comes untouched from the kernel, so the advice below applies before
         // the first write places the pages.
@@ -59,6 +60,19 @@ impl Cut {
         let at = self.start + b * STRIPS_LEN;
         Strips::new(&self.buf[at..at + STRIPS_LEN]).ok()
     }
+}
+
+/// Each task's block in the strip buffer (`None`: not drawn), and the number of blocks.
+fn blocks(set: &TaskSet, active: &[TaskId]) -> (Vec<Option<usize>>, usize) {
+    let mut block = vec![None; set.len()];
+    let mut n = 0;
+    for &t in active {
+        if let Some(b @ None) = block.get_mut(t as usize) {
+            *b = Some(n);
+            n += 1;
+        }
+    }
+    (block, n)
 }
 
 /// Ask Linux to back `bytes` with transparent huge pages (a hint: it may refuse, and nothing

@@ -25,7 +25,7 @@ use numpy::{
 use pyo3::prelude::*;
 
 use crate::error::{type_error, value_error};
-use crate::glimpses::{Cut, Glimpses};
+use crate::glimpses::{AUTO_MAX_BYTES, Cut, Glimpses};
 use crate::slot::{self, Slot};
 use crate::tasks::Tasks;
 
@@ -66,7 +66,7 @@ struct Report {
 #[pyclass(module = "multifoe._native")]
 pub struct VectorEnv {
     set: Arc<TaskSet>,
-    /// The active tasks' scenes cut into strips (independent mode, `strips=True`).
+    /// The active tasks' scenes cut into strips (independent mode; see `new`).
     cut: Option<Cut>,
     active: Vec<TaskId>,
     mode: Mode,
@@ -266,11 +266,12 @@ impl VectorEnv {
     /// `num_envs` slots over `tasks`; `task` fixes every episode's task; `envs_per_task`
     /// selects the rounds mode (groups of that many slots share a task); `threads` steps
     /// independent slots on that many threads (`None`: one per core, at least
-    /// [`MIN_BLOCK`] slots each; 1: the calling thread); `strips` cuts the drawn tasks' scenes
-    /// into the core's column strips once (7 MB each), so that independent slots copy each
-    /// glimpse in one piece.
+    /// [`MIN_BLOCK`] slots each; 1: the calling thread); `strips=True` cuts the drawn tasks'
+    /// scenes into the core's column strips once (7 MB each), so that independent slots copy
+    /// each glimpse in one piece, `False` crops the scenes, `None` cuts them while they take at
+    /// most [`AUTO_MAX_BYTES`].
     #[new]
-    #[pyo3(signature = (tasks, num_envs, task=None, envs_per_task=None, threads=None, strips=true))]
+    #[pyo3(signature = (tasks, num_envs, task=None, envs_per_task=None, threads=None, strips=None))]
     fn new(
         py: Python<'_>,
         tasks: &Tasks,
@@ -278,7 +279,7 @@ impl VectorEnv {
         task: Option<i64>,
         envs_per_task: Option<usize>,
         threads: Option<usize>,
-        strips: bool,
+        strips: Option<bool>,
     ) -> PyResult<VectorEnv> {
         let set = tasks.set.clone();
         let active = match task {
@@ -324,7 +325,17 @@ impl VectorEnv {
             None
         };
         // The rounds mode is the core's VecEnv, which foveates its scenes itself.
-        let cut = if strips && envs_per_task.is_none() {
+        let cut_them = match (strips, envs_per_task) {
+            (Some(true), Some(_)) => {
+                return Err(value_error(
+                    "strips=True needs independent sub-environments (envs_per_task=None): \
+                     the rounds mode crops the scenes",
+                ));
+            }
+            (Some(s), _) => s,
+            (None, k) => k.is_none() && Cut::len_for(&set, &active) <= AUTO_MAX_BYTES,
+        };
+        let cut = if cut_them {
             Some(py.detach(|| Cut::new(&set, &active)).map_err(value_error)?)
         } else {
             None

@@ -58,6 +58,8 @@ def test_strips_give_the_bytes_of_row_crops(task):
         assert np.array_equal(a, b) and np.array_equal(ra, rb)
         assert np.array_equal(ia["cell"], ib["cell"]) and np.array_equal(ia["task"], ib["task"])
     assert not multifoe.VectorEnv(4, envs_per_task=2).strips  # rounds crop the scenes
+    with pytest.raises(ValueError, match="strips=True needs independent"):
+        multifoe.VectorEnv(4, envs_per_task=2, strips=True)
 
 
 def test_native_vector_equals_gymnasium_sync_vector_env():
