@@ -42,11 +42,10 @@ class VectorEnv(GymVectorEnv):
 
     ``strips=True`` cuts the scenes of the tasks the environment draws into 33 column strips once,
     at construction (7 MB per scene, 141 MB for the 20 shipped ones, in transparent huge pages
-    where Linux allows), so that each glimpse of an independent sub-environment is one contiguous
+    where Linux allows), so that each glimpse is one contiguous
     copy: about 1.4-1.8x faster steps when the scenes do not fit in the CPU's cache, the same
-    bytes. ``strips=False`` crops the scenes row by row and saves the memory. ``strips=None`` (the
-    default) cuts them while they take at most 1 GiB (150 scenes). The rounds mode always crops
-    the scenes (``strips=True`` with ``envs_per_task`` is a ``ValueError``).
+    bytes, in both modes. ``strips=False`` crops the scenes row by row and saves the memory.
+    ``strips=None`` (the default) cuts them while they take at most 1 GiB (150 scenes).
 
     ``infos`` holds arrays (with Gymnasium's ``_key`` masks): ``task``, ``cell`` ``(num_envs, 2)``,
     ``step`` and ``active``. The returned observation array is the same buffer on every call:

@@ -55,7 +55,8 @@ impl Cut {
         Ok(cut)
     }
 
-    fn strips(&self, t: TaskId) -> Option<Strips<'_>> {
+    /// Task `t`'s strips; `None` for a task the environment never draws.
+    pub(crate) fn strips(&self, t: TaskId) -> Option<Strips<'_>> {
         let b = (*self.block.get(t as usize)?)?;
         let at = self.start + b * STRIPS_LEN;
         Strips::new(&self.buf[at..at + STRIPS_LEN]).ok()

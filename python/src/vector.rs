@@ -16,7 +16,7 @@ use std::sync::Arc;
 
 use cawm_core::assets::TaskSet;
 use cawm_core::env::{
-    EnvError, EnvStep, OBS_CHANNELS, OBS_LEN, OBS_SIZE, Observation, Task, TaskId, VecEnv,
+    EnvError, EnvStep, OBS_CHANNELS, OBS_LEN, OBS_SIZE, Observation, Strips, Task, TaskId, VecEnv,
 };
 use cawm_core::rng::Rng;
 use numpy::{
@@ -29,14 +29,19 @@ use crate::glimpses::{AUTO_MAX_BYTES, Cut, Glimpses};
 use crate::slot::{self, Slot};
 use crate::tasks::Tasks;
 
-/// The core's vector environment with the task set it borrows.
+/// The core's vector environment with the task set (and the strips) it borrows.
 #[ouroboros::self_referencing]
 struct Rounds {
     set: Arc<TaskSet>,
+    cut: Option<Arc<Cut>>,
     #[borrows(set)]
     #[covariant]
     tasks: Vec<Task<'this>>,
-    #[borrows(tasks)]
+    /// Each task's strips (`None` without a cut, or for a task the env never draws).
+    #[borrows(cut)]
+    #[covariant]
+    strips: Vec<Option<Strips<'this>>>,
+    #[borrows(tasks, strips)]
     #[covariant]
     env: VecEnv<'this>,
 }
@@ -45,7 +50,7 @@ enum Mode {
     Independent(Vec<Slot>),
     Rounds {
         envs_per_task: usize,
-        env: Option<Rounds>,
+        env: Option<Box<Rounds>>,
         out: Vec<EnvStep>,
     },
 }
@@ -66,8 +71,8 @@ struct Report {
 #[pyclass(module = "multifoe._native")]
 pub struct VectorEnv {
     set: Arc<TaskSet>,
-    /// The active tasks' scenes cut into strips (independent mode; see `new`).
-    cut: Option<Cut>,
+    /// The active tasks' scenes cut into strips (see `new`).
+    cut: Option<Arc<Cut>>,
     active: Vec<TaskId>,
     mode: Mode,
     /// Slot `i` ended on the last step: the next step starts its next episode (rounds: every
@@ -80,6 +85,8 @@ pub struct VectorEnv {
     block: usize,
     /// The threads that step independent slots; `None`: the calling thread.
     pool: Option<rayon::ThreadPool>,
+    /// Each block's outcome on the last step (kept, so that a step allocates nothing here).
+    done: Vec<Result<(), String>>,
 }
 
 fn as_obs(chunk: &mut [u8]) -> &mut Observation {
@@ -141,7 +148,7 @@ impl VectorEnv {
     fn step_all(&mut self, actions: &[i64], obs: &mut [u8]) -> Result<(), String> {
         let g = Glimpses {
             set: &self.set,
-            cut: self.cut.as_ref(),
+            cut: self.cut.as_deref(),
         };
         let active_tasks = &self.active;
         match &mut self.mode {
@@ -155,6 +162,7 @@ impl VectorEnv {
                 // Slots are independent, so splitting them across threads changes no number:
                 // each thread steps contiguous blocks of `block` slots, as one thread would.
                 let (block, ended, reports) = (self.block, &mut self.ended, &mut self.reports);
+                let done = &mut self.done;
                 let step_block = |b: usize, blk: Block<'_>| -> Result<(), String> {
                     let ((((slots, obs), reports), ended), actions) = blk;
                     for (j, ((((s, o), r), e), &a)) in slots
@@ -179,8 +187,6 @@ impl VectorEnv {
                         // sleep per call than handing every block to the pool. Each block
                         // reports into its own slot, so the error raised is the first block's
                         // whichever thread finishes first.
-                        let mut done: Vec<Result<(), String>> =
-                            vec![Ok(()); slots.len().div_ceil(block)];
                         let mut blocks = slots
                             .chunks_mut(block)
                             .zip(obs.chunks_mut(block * OBS_LEN))
@@ -198,7 +204,8 @@ impl VectorEnv {
                                 *d = step_block(b, blk);
                             }
                         });
-                        done.into_iter().collect::<Result<(), String>>()?
+                        done.iter_mut()
+                            .try_for_each(|d| std::mem::replace(d, Ok(())))?
                     }
                     None => step_block(0, ((((slots, obs), reports), ended), actions))?,
                 }
@@ -267,8 +274,8 @@ impl VectorEnv {
     /// selects the rounds mode (groups of that many slots share a task); `threads` steps
     /// independent slots on that many threads (`None`: one per core, at least
     /// [`MIN_BLOCK`] slots each; 1: the calling thread); `strips=True` cuts the drawn tasks'
-    /// scenes into the core's column strips once (7 MB each), so that independent slots copy
-    /// each glimpse in one piece, `False` crops the scenes, `None` cuts them while they take at
+    /// scenes into the core's column strips once (7 MB each), so that every slot copies each
+    /// glimpse in one piece, `False` crops the scenes, `None` cuts them while they take at
     /// most [`AUTO_MAX_BYTES`].
     #[new]
     #[pyo3(signature = (tasks, num_envs, task=None, envs_per_task=None, threads=None, strips=None))]
@@ -324,19 +331,11 @@ impl VectorEnv {
         } else {
             None
         };
-        // The rounds mode is the core's VecEnv, which foveates its scenes itself.
-        let cut_them = match (strips, envs_per_task) {
-            (Some(true), Some(_)) => {
-                return Err(value_error(
-                    "strips=True needs independent sub-environments (envs_per_task=None): \
-                     the rounds mode crops the scenes",
-                ));
-            }
-            (Some(s), _) => s,
-            (None, k) => k.is_none() && Cut::len_for(&set, &active) <= AUTO_MAX_BYTES,
-        };
+        let cut_them = strips.unwrap_or(Cut::len_for(&set, &active) <= AUTO_MAX_BYTES);
         let cut = if cut_them {
-            Some(py.detach(|| Cut::new(&set, &active)).map_err(value_error)?)
+            Some(Arc::new(
+                py.detach(|| Cut::new(&set, &active)).map_err(value_error)?,
+            ))
         } else {
             None
         };
@@ -344,6 +343,7 @@ impl VectorEnv {
         Ok(VectorEnv {
             cut,
             block: num_envs.div_ceil(threads),
+            done: vec![Ok(()); threads],
             pool,
             set,
             active,
@@ -381,7 +381,7 @@ impl VectorEnv {
                     s.seed(seed);
                     let g = Glimpses {
                         set: &self.set,
-                        cut: self.cut.as_ref(),
+                        cut: self.cut.as_deref(),
                     };
                     s.reset(g, &self.active, None, as_obs(o))
                         .map_err(value_error)?;
@@ -405,11 +405,19 @@ impl VectorEnv {
                 let k = *envs_per_task;
                 let rounds = Rounds::try_new(
                     self.set.clone(),
+                    self.cut.clone(),
                     |set| Ok::<_, EnvError>(set.tasks()),
-                    |tasks| VecEnv::new(tasks, &active, n, k, Rng::seed(seed)),
+                    |cut| {
+                        let cut = cut.as_deref();
+                        let every = 0..self.set.len() as TaskId;
+                        Ok(every.map(|t| cut.and_then(|c| c.strips(t))).collect())
+                    },
+                    |tasks, strips| {
+                        VecEnv::new(tasks, &active, n, k, Rng::seed(seed))?.with_strips(strips)
+                    },
                 )
                 .map_err(value_error)?;
-                *env = Some(rounds);
+                *env = Some(Box::new(rounds));
                 // A finished round: the step below starts the first one.
                 self.ended.fill(true);
                 drop(rw);
@@ -440,7 +448,7 @@ impl VectorEnv {
         self.step_with(py, actions.as_slice().map_err(type_error)?)
     }
 
-    /// Whether independent slots copy their glimpses from strips.
+    /// Whether the glimpses are copied from strips.
     #[getter(strips)]
     fn get_strips(&self) -> bool {
         self.cut.is_some()

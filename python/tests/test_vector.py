@@ -42,12 +42,12 @@ def test_independent_slots_equal_single_envs_in_lockstep():
     assert episodes_ended > n, "the run crossed autoresets"
 
 
-@pytest.mark.parametrize("task", [None, 5])
-def test_strips_give_the_bytes_of_row_crops(task):
+@pytest.mark.parametrize("task,envs_per_task", [(None, None), (5, None), (None, 4), (5, 2)])
+def test_strips_give_the_bytes_of_row_crops(task, envs_per_task):
     # task=5 cuts one scene: its strips are the buffer's first block, not the task's index.
     n, steps = 8, 80
-    fast = multifoe.VectorEnv(n, task=task)
-    rows = multifoe.VectorEnv(n, task=task, strips=False)
+    fast = multifoe.VectorEnv(n, task=task, envs_per_task=envs_per_task)
+    rows = multifoe.VectorEnv(n, task=task, envs_per_task=envs_per_task, strips=False)
     assert fast.strips and not rows.strips
     a, _ = fast.reset(seed=3)
     b, _ = rows.reset(seed=3)
@@ -56,10 +56,8 @@ def test_strips_give_the_bytes_of_row_crops(task):
         a, ra, *_, ia = fast.step(act)
         b, rb, *_, ib = rows.step(act)
         assert np.array_equal(a, b) and np.array_equal(ra, rb)
-        assert np.array_equal(ia["cell"], ib["cell"]) and np.array_equal(ia["task"], ib["task"])
-    assert not multifoe.VectorEnv(4, envs_per_task=2).strips  # rounds crop the scenes
-    with pytest.raises(ValueError, match="strips=True needs independent"):
-        multifoe.VectorEnv(4, envs_per_task=2, strips=True)
+        for k in ("cell", "task", "active"):
+            assert np.array_equal(ia[k], ib[k]), k
 
 
 def test_native_vector_equals_gymnasium_sync_vector_env():

@@ -10,7 +10,8 @@ use alloc::vec;
 use alloc::vec::Vec;
 
 use super::{
-    Action, Cell, EnvError, Episode, OBS_LEN, Observation, Task, TaskId, draw_round, foveate,
+    Action, Cell, EnvError, Episode, OBS_LEN, Observation, Strips, Task, TaskId, draw_round,
+    foveate,
 };
 use crate::rng::Rng;
 
@@ -37,6 +38,9 @@ pub struct EnvStep {
 #[derive(Debug)]
 pub struct VecEnv<'a> {
     tasks: &'a [Task<'a>],
+    /// Each task's scene cut into strips, where the caller gave them (else empty): the same
+    /// glimpses in one copy each ([`VecEnv::with_strips`]).
+    strips: &'a [Option<Strips<'a>>],
     active_tasks: Vec<TaskId>,
     envs_per_task: usize,
     episodes: Vec<Episode>,
@@ -73,6 +77,7 @@ impl<'a> VecEnv<'a> {
         let first = Episode::new(tasks[active[0] as usize].target, Cell::default());
         Ok(VecEnv {
             tasks,
+            strips: &[],
             active_tasks: active.to_vec(),
             envs_per_task,
             episodes: vec![first; num_envs],
@@ -80,6 +85,21 @@ impl<'a> VecEnv<'a> {
             starts: vec![Cell::default(); num_envs],
             rng,
         })
+    }
+
+    /// Take each task's glimpses from `strips[t]` (cut from `tasks[t].scene` by
+    /// [`Strips::cut`]) where it is `Some`: the same bytes as cropping the scene, in one copy
+    /// each, which pays when the scenes do not fit in the cache. `strips` holds one entry per
+    /// task, else [`EnvError::BufferSize`].
+    pub fn with_strips(mut self, strips: &'a [Option<Strips<'a>>]) -> Result<Self, EnvError> {
+        if strips.len() != self.tasks.len() {
+            return Err(EnvError::BufferSize {
+                expected: self.tasks.len(),
+                got: strips.len(),
+            });
+        }
+        self.strips = strips;
+        Ok(self)
     }
 
     /// Parallel episodes per round.
@@ -99,9 +119,9 @@ impl<'a> VecEnv<'a> {
             &mut self.starts,
         )?;
         for (i, o) in obs.chunks_exact_mut(OBS_LEN).enumerate() {
-            let task = &self.tasks[self.task_of[i] as usize];
-            self.episodes[i] = Episode::new(task.target, self.starts[i]);
-            foveate(&task.scene, self.starts[i], as_obs(o));
+            let t = self.task_of[i];
+            self.episodes[i] = Episode::new(self.tasks[t as usize].target, self.starts[i]);
+            self.foveate(t, self.starts[i], as_obs(o));
         }
         Ok(())
     }
@@ -143,7 +163,7 @@ impl<'a> VecEnv<'a> {
                 continue;
             }
             let s = e.step(Action::new(actions[i])?)?;
-            foveate(&self.tasks[task as usize].scene, s.cell, as_obs(o));
+            self.foveate(task, s.cell, as_obs(o));
             out[i] = EnvStep {
                 active: true,
                 reward: s.reward,
@@ -174,6 +194,14 @@ impl<'a> VecEnv<'a> {
     /// The generator's state, for checkpoints.
     pub fn rng(&self) -> &Rng {
         &self.rng
+    }
+
+    /// Task `t`'s glimpse at `cell`: from its strips if it has them, else cropped.
+    fn foveate(&self, t: TaskId, cell: Cell, obs: &mut Observation) {
+        match self.strips.get(t as usize) {
+            Some(Some(strips)) => strips.foveate(cell, obs),
+            _ => foveate(&self.tasks[t as usize].scene, cell, obs),
+        }
     }
 
     fn check_obs(&self, obs: &[u8]) -> Result<(), EnvError> {
@@ -249,6 +277,52 @@ mod tests {
         assert_eq!(
             steps, 25,
             "staying put never meets a target unless started on it"
+        );
+    }
+
+    #[test]
+    fn strips_give_the_observations_of_cropping() {
+        // Scenes whose every byte says where it came from; task 1 has strips, task 0 not.
+        let px: [Vec<u8>; 2] =
+            core::array::from_fn(|s| (0..SCENE_LEN).map(|i| (i % 251 + 7 * s) as u8).collect());
+        let ts: [Task<'_>; 2] = core::array::from_fn(|s| Task {
+            scene: Scene::new(&px[s]).unwrap(),
+            target: Cell::new(3 + s as i32, 4).unwrap(),
+        });
+        let mut buf = vec![0u8; crate::env::STRIPS_LEN];
+        let strips = [None, Some(Strips::cut(&ts[1].scene, &mut buf).unwrap())];
+        let mut plain = VecEnv::new(&ts, &[0, 1], 8, 2, Rng::seed(5)).unwrap();
+        let mut fast = VecEnv::new(&ts, &[0, 1], 8, 2, Rng::seed(5))
+            .unwrap()
+            .with_strips(&strips)
+            .unwrap();
+        let (mut a, mut b) = (vec![0u8; 8 * OBS_LEN], vec![1u8; 8 * OBS_LEN]);
+        let (mut oa, mut ob) = (vec![EnvStep::default(); 8], vec![EnvStep::default(); 8]);
+        let mut rng = Rng::seed(9);
+        for round in 0..3 {
+            plain.reset_round(&mut a).unwrap();
+            fast.reset_round(&mut b).unwrap();
+            assert!(a == b, "round {round} start");
+            loop {
+                let acts: [u32; 8] = core::array::from_fn(|_| rng.below(81));
+                let done = plain.step(&acts, &mut a, &mut oa).unwrap();
+                assert_eq!(fast.step(&acts, &mut b, &mut ob).unwrap(), done);
+                assert!(a == b && oa == ob, "round {round}");
+                if done {
+                    break;
+                }
+            }
+        }
+        let err = VecEnv::new(&ts, &[0], 2, 1, Rng::seed(0))
+            .unwrap()
+            .with_strips(&strips[..1])
+            .unwrap_err();
+        assert_eq!(
+            err,
+            EnvError::BufferSize {
+                expected: 2,
+                got: 1
+            }
         );
     }
 
