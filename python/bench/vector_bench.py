@@ -9,6 +9,8 @@ the L3 cache, against the 58 MB of all 20 scenes, which do not; the gap between 
 cost of reading the glimpses from memory (see `cargo bench -p cawm-core --bench glimpse`).
 `VectorEnv` copies its glimpses from the scenes cut into column strips (the default); the
 `no strips` column is the same env with `strips=False` (row-by-row crops of the scenes).
+`--envs-per-task K` times the rounds mode instead (`VectorEnv(n, envs_per_task=K)`, always one
+thread; n = 16 and 64 only): the `SyncVectorEnv` and numpy columns stay independent envs.
 """
 
 from __future__ import annotations
@@ -109,17 +111,23 @@ def check_numpy_rules(trials: int = 3000) -> None:
     print(f"numpy reference checked against the core on {trials} random saccades ({hits} hits)")
 
 
-def rate(step, actions, seconds):
-    """Env steps per second of `step` over pre-drawn actions, best of 3 windows."""
+def rate(step, actions, seconds, active_only=False):
+    """Env steps per second of `step` over pre-drawn actions, best of 3 windows. With
+    `active_only`, a step of a rounds-mode env counts only the sub-environments that moved
+    (`infos["active"]`), not those waiting for their round to end."""
     n = actions.shape[1]
     best = 0.0
     for _ in range(3):
-        t0, calls = time.perf_counter(), 0
+        t0, steps = time.perf_counter(), 0
         while time.perf_counter() - t0 < seconds / 3:
-            for a in actions:
-                step(a)
-            calls += len(actions)
-        best = max(best, calls * n / (time.perf_counter() - t0))
+            if active_only:
+                for a in actions:
+                    steps += int(np.count_nonzero(step(a)[4]["active"]))
+            else:
+                for a in actions:
+                    step(a)
+                steps += len(actions) * n
+        best = max(best, steps / (time.perf_counter() - t0))
     return best
 
 
@@ -145,27 +153,30 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=3.0, help="time per measurement")
     p.add_argument("--task", type=int, default=None, help="one task for every env (default: all 20)")
+    p.add_argument("--envs-per-task", type=int, default=None,
+                   help="time the rounds mode with groups of K envs (default: independent envs)")
     args = p.parse_args()
-    task = args.task
+    task, k = args.task, args.envs_per_task
     print(f"CPU: {cpu_name()}; Python {platform.python_version()}; numpy {np.__version__}; "
-          f"tasks: {'all 20' if task is None else task}")
+          f"tasks: {'all 20' if task is None else task}; "
+          f"{'independent envs' if k is None else f'rounds of {k} envs per task'}")
     check_numpy_rules()
     print(f"{'envs':>5} {'threads':>7} {'VectorEnv':>12} {'1 thread':>12} {'no strips':>12} "
           f"{'SyncVectorEnv':>14} {'numpy':>12} {'vs 1 thr':>8} {'vs no str':>9} {'vs Sync':>8} "
           f"{'vs numpy':>9}")
-    for n in (1, 16, 64):
+    for n in (1, 16, 64) if k is None else (16, 64):
         actions = np.random.default_rng(0).integers(0, 81, (256, n))
-        vec = multifoe.VectorEnv(n, task=task)  # threads left to the env (one per core, >= 16 envs each)
+        vec = multifoe.VectorEnv(n, task=task, envs_per_task=k)  # threads left to the env (one per core, >= 16 envs each)
         vec.reset(seed=0)
-        native = rate(vec.step, actions, args.seconds)
-        one = multifoe.VectorEnv(n, task=task, threads=1)
+        native = rate(vec.step, actions, args.seconds, k is not None)
+        one = multifoe.VectorEnv(n, task=task, envs_per_task=k, threads=1)
         one.reset(seed=0)
-        single = rate(one.step, actions, args.seconds)
+        single = rate(one.step, actions, args.seconds, k is not None)
         del one
         huge = huge_pages_mb()
-        rows = multifoe.VectorEnv(n, task=task, strips=False)
+        rows = multifoe.VectorEnv(n, task=task, envs_per_task=k, strips=False)
         rows.reset(seed=0)
-        cropped = rate(rows.step, actions, args.seconds)
+        cropped = rate(rows.step, actions, args.seconds, k is not None)
         del rows
         sync = SyncVectorEnv([lambda: multifoe.MultiFoEEnv(task=task) for _ in range(n)],
                              autoreset_mode=AutoresetMode.NEXT_STEP, copy=False)
