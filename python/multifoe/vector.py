@@ -42,9 +42,8 @@ class VectorEnv(GymVectorEnv):
 
     ``strips=True`` cuts the scenes of the tasks the environment draws into 33 column strips once,
     at construction (7 MB per scene, 141 MB for the 20 shipped ones, in transparent huge pages
-    where Linux allows), so that each glimpse is one contiguous
-    copy: about 1.4-1.8x faster steps when the scenes do not fit in the CPU's cache, the same
-    bytes, in both modes. ``strips=False`` crops the scenes row by row and saves the memory.
+    where Linux allows), so that each glimpse is one contiguous copy: about 1.4-2x faster steps
+    when the scenes do not fit in the CPU's cache, the same bytes, in both modes. ``strips=False`` crops the scenes row by row and saves the memory.
     ``strips=None`` (the default) cuts them while they take at most 1 GiB (150 scenes).
 
     ``infos`` holds arrays (with Gymnasium's ``_key`` masks): ``task``, ``cell`` ``(num_envs, 2)``,

@@ -3,9 +3,9 @@
 //!
 //! One concept per module: [`grid`] (cells and geometry), [`action`] (the 81 saccades),
 //! [`saccade`] (the exact integer hit test), [`episode`] (25-step budget, terminated vs truncated),
-//! [`foveate`] (the 84x84x3 glimpse), [`strips`] (a scene laid out for one-copy glimpses), [`schedule`] (which task each parallel episode gets),
-//! [`reference`] (random-policy and known-target baselines) and, with `alloc`, [`vector`] (M
-//! episodes stepped in one call).
+//! [`foveate`] (the 84x84x3 glimpse), [`strips`] (a scene laid out for one-copy glimpses),
+//! [`schedule`] (which task each parallel episode gets), [`reference`] (random-policy and
+//! known-target baselines) and, with `alloc`, [`vector`] (M episodes stepped in one call).
 
 pub mod action;
 pub mod episode;
