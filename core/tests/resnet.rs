@@ -8,6 +8,7 @@ use cawm_core::agent::{Agent, workspace_len, workspace_len_for};
 use cawm_core::env::{Cell, OBS_LEN, Scene, foveate};
 use cawm_core::model::{ModelArch, Preset, Variant};
 use cawm_core::weights::{Precision, Weights};
+use cawm_core::{KernelPath, with_kernel_path};
 use common::*;
 
 const PAPER: ModelArch = ModelArch::new(Preset::Paper, Variant::Byol);
@@ -53,6 +54,17 @@ fn against_reference(arch: ModelArch, file: &[u8], entries: &[Entry], scene: &[u
 
 #[test]
 fn paper_f32_and_f16_match_the_textbook_resnet18() {
+    // On every kernel path this CPU has: AVX2 runs the stem and layers 1-3 packed
+    // (`nn::packed_conv`, padded), the portable path im2col.
+    for p in KernelPath::ALL {
+        match with_kernel_path(p, paper_f32_and_f16_match) {
+            Ok(()) => eprintln!("paper f32/f16: kernel path `{p}` checked"),
+            Err(e) => eprintln!("paper f32/f16: kernel path `{p}` SKIPPED: {e}"),
+        }
+    }
+}
+
+fn paper_f32_and_f16_match() {
     let scene = test_scene(4);
     let entries = random_weights(&PAPER, 31);
     let f32_file = write(&entries, &metadata(&PAPER, Precision::F32));
@@ -154,6 +166,44 @@ fn paper_q8_follows_the_f32_agent() {
         assert!(same * 10 >= n * 8, "{}: {same}/{n}", arch.variant);
         if arch.variant == Variant::Cawm {
             assert!(ctx < 4.0, "c_task off by {ctx} steps (measured: 2.1)");
+        }
+    }
+}
+
+/// q8 is bit-identical on every kernel path: the AVX2 path's packed stem and 3x3 layers
+/// (`nn::q8::packed_conv`, padded, with the residual epilogue in lanes) give the integers of
+/// the portable path's im2col ones, over a few decisions of one episode.
+#[test]
+fn paper_q8_logits_are_the_same_bits_on_every_kernel_path() {
+    let arch = PAPER;
+    let file = common::q8::q8_file(&arch, 43);
+    let px = test_scene(43);
+    let scene = Scene::new(&px).unwrap();
+    let run = || {
+        let mut ws = vec![f32::NAN; workspace_len_for(&arch, Precision::Q8)];
+        let mut agent = Agent::new(Weights::from_bytes(&file).unwrap(), &mut ws).unwrap();
+        let mut obs = [0u8; OBS_LEN];
+        let mut logits = Vec::new();
+        for (t, &(col, row)) in CELLS.iter().enumerate() {
+            let cell = Cell::new(col, row).unwrap();
+            foveate(&scene, cell, &mut obs);
+            if t == 0 {
+                agent.begin_episode(&obs).unwrap();
+            }
+            agent.step(&scene, cell).unwrap();
+            logits.extend_from_slice(agent.logits_q8().unwrap());
+        }
+        logits
+    };
+    let portable = with_kernel_path(KernelPath::Portable, run).unwrap();
+    assert!(
+        portable.iter().any(|&b| b != portable[0]),
+        "constant logits"
+    );
+    for p in KernelPath::ALL {
+        match with_kernel_path(p, run) {
+            Ok(logits) => assert_eq!(logits, portable, "paper q8 logits on `{p}`"),
+            Err(e) => eprintln!("paper q8: kernel path `{p}` SKIPPED: {e}"),
         }
     }
 }

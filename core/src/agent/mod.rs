@@ -63,7 +63,7 @@ use crate::env::{
 use crate::model::{
     ContextEncoderArch, ConvStack, EncoderArch, ModelArch, ORACLE_TABLE_ROWS, START_TOKEN, Variant,
 };
-use crate::nn::conv::{Input, conv2d_relu};
+use crate::nn::conv::{Epilogue, Input, conv2d_packed};
 use crate::nn::input::Window;
 use crate::nn::linear::{linear, row};
 use crate::nn::lstm::lstm_cell;
@@ -71,7 +71,8 @@ use crate::nn::norm::{layer_norm, normalize};
 use crate::nn::packed_conv;
 use crate::nn::pool::global_avg_pool;
 use crate::nn::q8::packed_conv as q8_packed_conv;
-use crate::nn::resnet::{Float, resnet18};
+use crate::nn::q8::resnet::packed_len_q8;
+use crate::nn::resnet::{self, Float, for_each_layer, resnet18};
 use crate::rng::Rng;
 use crate::weights::q8::LOGIT_FRAC_BITS;
 use crate::weights::{ConvTensors, Precision, Weights};
@@ -128,12 +129,25 @@ impl<'w, 'ws> Agent<'w, 'ws> {
         if l.total == l.packed {
             return;
         }
-        if let EncoderArch::Conv { convs, .. } = self.weights.arch().encoder {
-            let mut dst = &mut self.ws[l.packed..l.total];
-            for (layer, t) in convs.layers().iter().zip(&self.weights.convs) {
-                let (this, rest) = dst.split_at_mut(packed_conv::packed_len(layer));
-                packed_conv::pack(layer, t.w, this);
-                dst = rest;
+        let arch = *self.weights.arch();
+        match arch.encoder {
+            EncoderArch::Conv { convs, .. } => {
+                let mut dst = &mut self.ws[l.packed..l.total];
+                for (layer, t) in convs.layers().iter().zip(&self.weights.convs) {
+                    let (this, rest) = dst.split_at_mut(packed_conv::packed_len(layer));
+                    packed_conv::pack(layer, t.w, this);
+                    dst = rest;
+                }
+            }
+            EncoderArch::ResNet18(resnet) => {
+                let mut dst = &mut self.ws[l.packed..l.total];
+                let t = &self.weights.resnet;
+                for_each_layer(&resnet, t, arch.obs_size, |layer, side, t| {
+                    let n = resnet::packed_len_f32(layer, side);
+                    let (this, rest) = core::mem::take(&mut dst).split_at_mut(n);
+                    packed_conv::pack(layer, t.w, this);
+                    dst = rest;
+                });
             }
         }
     }
@@ -144,15 +158,26 @@ impl<'w, 'ws> Agent<'w, 'ws> {
             return;
         }
         let arch = *self.weights.arch();
-        if let EncoderArch::Conv { convs, .. } = arch.encoder {
-            let words: &mut [i32] = bytemuck::cast_slice_mut(&mut self.ws[q.packed..q.pairs]);
-            let mut dst: &mut [i16] = bytemuck::cast_slice_mut(words);
-            let mut side = arch.obs_size;
-            for (layer, t) in convs.layers().iter().zip(&self.weights.convs) {
-                let (this, rest) = dst.split_at_mut(q8_packed_conv::packed_len(layer, side));
-                q8_packed_conv::pack(layer, side, crate::nn::q8::as_i8(t.w.bytes()), this);
-                dst = rest;
-                side = layer.out_size(side);
+        let words: &mut [i32] = bytemuck::cast_slice_mut(&mut self.ws[q.packed..q.pairs]);
+        let mut dst: &mut [i16] = bytemuck::cast_slice_mut(words);
+        match arch.encoder {
+            EncoderArch::Conv { convs, .. } => {
+                let mut side = arch.obs_size;
+                for (layer, t) in convs.layers().iter().zip(&self.weights.convs) {
+                    let (this, rest) = dst.split_at_mut(q8_packed_conv::packed_len(layer, side));
+                    q8_packed_conv::pack(layer, side, crate::nn::q8::as_i8(t.w.bytes()), this);
+                    dst = rest;
+                    side = layer.out_size(side);
+                }
+            }
+            EncoderArch::ResNet18(resnet) => {
+                let t = &self.weights.resnet;
+                for_each_layer(&resnet, t, arch.obs_size, |layer, side, t| {
+                    let n = packed_len_q8(layer, side);
+                    let (this, rest) = core::mem::take(&mut dst).split_at_mut(n);
+                    q8_packed_conv::pack(layer, side, crate::nn::q8::as_i8(t.w.bytes()), this);
+                    dst = rest;
+                });
             }
         }
     }
@@ -362,6 +387,7 @@ impl<'w, 'ws> Agent<'w, 'ws> {
                 even,
                 odd,
                 patches,
+                &[],
                 c,
             ),
             // Run above, before the regions are split.
@@ -536,6 +562,7 @@ impl<'w, 'ws> Agent<'w, 'ws> {
                 even,
                 odd,
                 patches,
+                packed,
                 z,
             ),
         }
@@ -569,14 +596,33 @@ fn conv_stack(
         let n = packed_conv::packed_len(layer).min(packed.len());
         let (p, rest) = packed.split_at(n);
         packed = rest;
+        let relu = Epilogue::Relu;
         if i == 0 {
-            conv2d_relu(layer, input, p, t.w, t.b, patches, &mut even[..out_len]);
+            conv2d_packed(
+                layer,
+                input,
+                p,
+                t.w,
+                t.b,
+                relu,
+                patches,
+                &mut even[..out_len],
+            );
         } else if i % 2 == 1 {
             let src = Input::Chw { data: even, side };
-            conv2d_relu(layer, &src, p, t.w, t.b, patches, &mut odd[..out_len]);
+            conv2d_packed(layer, &src, p, t.w, t.b, relu, patches, &mut odd[..out_len]);
         } else {
             let src = Input::Chw { data: odd, side };
-            conv2d_relu(layer, &src, p, t.w, t.b, patches, &mut even[..out_len]);
+            conv2d_packed(
+                layer,
+                &src,
+                p,
+                t.w,
+                t.b,
+                relu,
+                patches,
+                &mut even[..out_len],
+            );
         }
         side = layer.out_size(side);
     }

@@ -13,7 +13,9 @@ use super::regions::{conv_regions, max, resnet_regions};
 use crate::model::{ContextEncoderArch, ConvStack, EncoderArch, ModelArch};
 use crate::nn::conv::Input;
 use crate::nn::q8::as_i8;
-use crate::nn::q8::conv::{Input as Q8Input, MR, conv2d_relu_q8, window_to_chw};
+use crate::nn::q8::conv::{
+    Epilogue as Q8Epilogue, Input as Q8Input, MR, conv2d_relu_q8, window_to_chw,
+};
 use crate::nn::q8::linear::linear_q8;
 use crate::nn::q8::lstm::lstm_cell_q8;
 use crate::nn::q8::norm::layer_norm_q8;
@@ -38,7 +40,7 @@ pub(crate) struct Q8Layout {
     pub(crate) c: usize,
     pub(crate) gates: usize,
     pub(crate) logits: usize,
-    /// Packed convolution weights (`i16`; empty off x86_64 and for ResNet encoders).
+    /// Packed convolution weights (`i16`; empty off x86_64).
     pub(crate) packed: usize,
     /// A packed layer's input widened to pairs of `i16` (`u32`).
     pub(crate) pairs: usize,
@@ -86,7 +88,11 @@ impl Q8Layout {
         let packed = logits + arch.num_actions;
         let (packed_len, pairs_len) = match arch.encoder {
             EncoderArch::Conv { convs, .. } => packed_conv::stack_lens(&convs, arch.obs_size),
-            EncoderArch::ResNet18(_) => (0, 0),
+            // A packed ResNet layer widens its input into the patch scratch (`nn::q8::resnet`).
+            EncoderArch::ResNet18(resnet) => (
+                crate::nn::resnet::packed_region_len(&resnet, arch.obs_size, true),
+                0,
+            ),
         };
         let pairs = packed + words(2 * packed_len);
         Q8Layout {
@@ -213,6 +219,7 @@ pub(crate) fn infer_context(w: &Weights<'_>, ws: &mut [f32], l: &Q8Layout, input
                 even,
                 odd,
                 patches,
+                &[],
                 sums,
             );
         }
@@ -254,11 +261,12 @@ fn conv_stack_q8(
         let n = packed_conv::packed_len(layer, side).min(packed.len());
         let (p, rest) = packed.split_at(n);
         packed = rest;
+        let relu = Q8Epilogue::Relu;
         if i == 0 {
             // The packed layer widens the glimpse itself; the im2col one reads it as CHW
             // planes in the odd region (free until the second convolution).
             let dst = &mut even[..out_len];
-            if packed_conv::conv_relu(layer, &q8_input(input), p, bb, rq, pairs, dst) {
+            if packed_conv::conv(layer, &q8_input(input), p, bb, rq, relu, pairs, dst) {
                 side = os;
                 continue;
             }
@@ -278,7 +286,7 @@ fn conv_stack_q8(
                 (&*odd, &mut even[..out_len])
             };
             let src = Q8Input::Chw { data: src, side };
-            if !packed_conv::conv_relu(layer, &src, p, bb, rq, pairs, dst) {
+            if !packed_conv::conv(layer, &src, p, bb, rq, relu, pairs, dst) {
                 conv2d_relu_q8(layer, &src, wb, bb, rq, wide, patches, dst);
             }
         }
@@ -392,7 +400,9 @@ pub(crate) fn forward(
         EncoderArch::ResNet18(resnet) => {
             let glimpse = q8_input(input);
             let size = arch.obs_size;
-            resnet18::<Q8>(&resnet, &w.resnet, &glimpse, size, even, odd, patches, fc);
+            resnet18::<Q8>(
+                &resnet, &w.resnet, &glimpse, size, even, odd, patches, packed, fc,
+            );
             // z = the pooled mean in the LSTM input's scale: S_c * s_y / (N s_x).
             let (m, shift) = requant_row(w.q8.pool_rq.bytes(), 0);
             for (q, &s) in z.iter_mut().zip(fc.iter()) {

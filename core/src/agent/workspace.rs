@@ -4,7 +4,8 @@
 //! odd-numbered ones (they ping-pong), the im2col patches of one output row, the LSTM input
 //! `[z, e(a), c_task]`, `h`, `c`, the gates `[4 * hidden]`, the 81 logits and, on x86_64, the
 //! observation encoder's convolution weights packed for `nn::packed_conv` (written once by
-//! `Agent::new`; `small`: 75,776 f32, 303 KB; `tiny` less; none for `paper`). A ResNet-18
+//! `Agent::new`; `small`: 75,776 f32, 303 KB; `tiny` less; `paper`: 2,778,304 f32, 11.1 MB, its
+//! layers with at least 16 output positions, `nn::resnet::MIN_PACKED_POSITIONS`). A ResNet-18
 //! encoder (`paper`) uses the first two regions as its scratch (the stem's output, then two
 //! block maps) and its block-input map (`nn::resnet::regions`): 112,896 and 28,224 f32 on
 //! 84x84, with 82,944 of patches (whole maps of the deep layers, so that their weights are read
@@ -78,7 +79,9 @@ impl Layout {
         let packed = logits + arch.num_actions;
         let packed_len = match arch.encoder {
             EncoderArch::Conv { convs, .. } => crate::nn::packed_conv::stack_packed_len(&convs),
-            EncoderArch::ResNet18(_) => 0,
+            EncoderArch::ResNet18(resnet) => {
+                crate::nn::resnet::packed_region_len(&resnet, arch.obs_size, false)
+            }
         };
         Layout {
             even: 0,
@@ -107,7 +110,8 @@ impl Layout {
 /// assert_eq!(WORKSPACE.len(), workspace_len(&TINY));
 /// ```
 ///
-/// The `paper` preset (ResNet-18) needs about 0.9 MB (q8 less):
+/// The `paper` preset (ResNet-18) needs about 0.9 MB of activations, and on x86_64 11.1 MB
+/// more for the packed weights of its stem and layers 1-3 (q8 less):
 ///
 /// ```
 /// use cawm_core::agent::workspace_len;
@@ -115,7 +119,8 @@ impl Layout {
 ///
 /// const PAPER: ModelArch = ModelArch::new(Preset::Paper, Variant::Cawm);
 /// const LEN: usize = workspace_len(&PAPER);
-/// assert!(LEN > 112_896 + 28_224 + 82_944 && LEN * 4 < 1_000_000);
+/// let packed = if cfg!(target_arch = "x86_64") { 2_778_304 } else { 0 };
+/// assert!(LEN > 112_896 + 28_224 + 82_944 + packed && (LEN - packed) * 4 < 1_000_000);
 /// ```
 pub const fn workspace_len(arch: &ModelArch) -> usize {
     max(Layout::new(arch).total, Q8Layout::new(arch).total)
@@ -185,6 +190,19 @@ mod tests {
             assert_eq!(l.x - l.patches, 36 * 2304 + 4 * 4608);
         }
         let p = Layout::new(&ModelArch::new(Preset::Paper, Variant::Byol));
-        assert_eq!(p.total - p.x, 640 + 512 + 512 + 2048 + 81);
+        assert_eq!(p.packed - p.x, 640 + 512 + 512 + 2048 + 81);
+        // Packed weights (x86_64) of the layers with at least 16 positions: the stem (64 x 3*7*7),
+        // layer1 (4 x 64 x 64*9), layer2 (128 x 64*9, the 1x1 projection 128 x 64, 3 x 128 x
+        // 128*9) and layer3 (the same at 256); layer4 (3x3 positions) reads its weights as filed.
+        let packed = 64 * 147
+            + 4 * 64 * 576
+            + (128 * 576 + 128 * 64 + 3 * 128 * 1152)
+            + (256 * 1152 + 256 * 128 + 3 * 256 * 2304);
+        let packed = if cfg!(target_arch = "x86_64") {
+            packed
+        } else {
+            0
+        };
+        assert_eq!(p.total - p.packed, packed);
     }
 }

@@ -187,35 +187,37 @@ pub(crate) enum Epilogue<'a> {
 }
 
 multiversion! { K =>
-    /// `out = relu(conv(input, w) + b)`, `out` `[out_channels, out_side, out_side]`; `patches`
-    /// holds at least `out_side * in * k * k` floats (one output row's patches; a multiple of
-    /// that lets each pass over the weights serve that many rows).
+    /// `out = epilogue(conv(input, w) + b)`, `out` `[out_channels, out_side, out_side]`;
+    /// `patches` holds at least `out_side * in * k * k` floats (one output row's patches; a
+    /// multiple of that lets each pass over the weights serve that many rows).
     ///
     /// `packed`: the layer's weights packed by `nn::packed_conv::pack`, or empty. Where the
     /// path has a packed kernel and the layer can use it, it runs from them (`nn::packed_conv`).
-    pub(crate) fn conv2d_relu(
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn conv2d_packed(
         layer: &ConvLayer,
         input: &Input<'_>,
         packed: &[f32],
         w: Tensor<'_>,
         b: Tensor<'_>,
+        epilogue: Epilogue<'_>,
         patches: &mut [f32],
         out: &mut [f32],
     ) {
         if K::PACKED_CONV && packed_conv::runs(layer, input, packed, patches.len()) {
             with_elem!(w.dtype(), E => {
-                packed_conv::conv_relu::<E, K>(layer, input, packed, b.bytes(), patches, out)
+                packed_conv::conv::<E, K>(layer, input, packed, b.bytes(), epilogue, patches, out)
             })
         } else {
             // Through `conv2d`, not a copy of its body: one copy of the im2col layer per path
             // (a second cost the Cortex-M4F firmware 17 KB of flash).
-            conv2d(layer, input, w, b, Epilogue::Relu, patches, out)
+            conv2d(layer, input, w, b, epilogue, patches, out)
         }
     }
 }
 
 multiversion! { K =>
-    /// `out = epilogue(conv(input, w) + b)`, as [`conv2d_relu`] with any [`Epilogue`].
+    /// `out = epilogue(conv(input, w) + b)`, as [`conv2d_packed`] without packed weights.
     pub(crate) fn conv2d(
         layer: &ConvLayer,
         input: &Input<'_>,
@@ -412,6 +414,7 @@ impl Rows<'_> {
 mod tests {
     extern crate std;
     use super::*;
+    use crate::nn::input::Window;
     use crate::nn::input::fixture::TestImage;
     use crate::rng::Rng;
     use std::vec;
@@ -479,7 +482,16 @@ mod tests {
             &mut out,
         );
         assert_eq!(out, [0.5, 0.0, 2.0, 0.0]);
-        conv2d_relu(&layer, &input, &[], wt, bt, &mut patches, &mut out);
+        conv2d_packed(
+            &layer,
+            &input,
+            &[],
+            wt,
+            bt,
+            Epilogue::Relu,
+            &mut patches,
+            &mut out,
+        );
         assert_eq!(out, [0.0, 1.0, 2.0, 0.0]);
     }
 
@@ -607,10 +619,114 @@ mod tests {
         let mut patches = vec![f32::NAN; rows * os * 48];
         for input in [Input::Chw { data: &chw, side }, Input::Hwc(window)] {
             let mut out = vec![f32::NAN; expected.len()];
-            conv2d_relu(&layer, &input, &packed, wt, bt, &mut patches, &mut out);
+            let relu = Epilogue::Relu;
+            conv2d_packed(
+                &layer,
+                &input,
+                &packed,
+                wt,
+                bt,
+                relu,
+                &mut patches,
+                &mut out,
+            );
             for (a, e) in out.iter().zip(&expected) {
                 assert!((a - e).abs() <= 1e-5 * e.abs().max(1.0), "{a} vs {e}");
             }
         }
+    }
+
+    /// A padded 16-channel layer (ResNet-18's 3x3 pad 1, stride 1 and 2; its 7x7/2 pad-3
+    /// stem) from packed weights, with each epilogue, against the im2col layer: from planes,
+    /// and from a window that is the whole image (its padding ring outside the image). On the
+    /// paths with the packed kernel it runs packed.
+    #[test]
+    fn padded_packed_conv_matches_im2col_with_each_epilogue() {
+        crate::nn::kernel::for_each_path("padded packed conv", |_| padded_packed_matches());
+    }
+
+    fn padded_packed_matches() {
+        let layers = [
+            ConvLayer {
+                in_channels: 3,
+                out_channels: 16,
+                kernel: 3,
+                stride: 1,
+                padding: 1,
+            },
+            ConvLayer {
+                in_channels: 3,
+                out_channels: 32,
+                kernel: 3,
+                stride: 2,
+                padding: 1,
+            },
+            ConvLayer {
+                in_channels: 3,
+                out_channels: 16,
+                kernel: 7,
+                stride: 2,
+                padding: 3,
+            },
+        ];
+        let mut rng = Rng::seed(31);
+        let side = 13;
+        let pixels: Vec<u8> = (0..side * side * 3).map(|_| rng.below(256) as u8).collect();
+        let window = Window {
+            pixels: &pixels,
+            width: side,
+            height: side,
+            x0: 0,
+            y0: 0,
+            side,
+        };
+        assert!(window.padded(3).is_some());
+        let chw: Vec<f32> = (0..3 * side * side)
+            .map(|i| {
+                let (c, p) = (i / (side * side), i % (side * side));
+                pixels[p * 3 + c] as f32 * (1.0 / 255.0)
+            })
+            .collect();
+        for layer in layers {
+            let w: Vec<f32> = (0..layer.weight_len())
+                .map(|_| rng.next_f32() - 0.5)
+                .collect();
+            let b: Vec<f32> = (0..layer.out_channels)
+                .map(|_| rng.next_f32() - 0.5)
+                .collect();
+            let (wb, bb) = (bytes(&w), bytes(&b));
+            let wt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &wb);
+            let bt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &bb);
+            let mut packed = vec![f32::NAN; packed_conv::packed_len(&layer)];
+            packed_conv::pack(&layer, wt, &mut packed);
+            let os = layer.out_size(side);
+            let n = layer.out_channels * os * os;
+            let skip: Vec<f32> = (0..n).map(|_| rng.next_f32() - 0.5).collect();
+            let room = 3 * (side + 2 * layer.padding).pow(2) + os * 3 * layer.kernel.pow(2);
+            for input in [Input::Chw { data: &chw, side }, Input::Hwc(window)] {
+                for epilogue in [Epilogue::Relu, Epilogue::Identity, Epilogue::AddRelu(&skip)] {
+                    assert!(packed_conv::runs(&layer, &input, &packed, room));
+                    let mut patches = vec![f32::NAN; room];
+                    let mut im2col = vec![f32::NAN; n];
+                    conv2d(&layer, &input, wt, bt, epilogue, &mut patches, &mut im2col);
+                    let mut out = vec![f32::NAN; n];
+                    let (p, w) = (&packed[..], wt);
+                    conv2d_packed(&layer, &input, p, w, bt, epilogue, &mut patches, &mut out);
+                    for (a, e) in out.iter().zip(&im2col) {
+                        assert!(
+                            (a - e).abs() <= 1e-5 * e.abs().max(1.0),
+                            "{layer:?}: {a} vs {e}"
+                        );
+                    }
+                }
+            }
+        }
+        // A window whose padding ring would read image pixels is not padded in place.
+        let inner = Window {
+            x0: 1,
+            side: side - 1,
+            ..window
+        };
+        assert!(inner.padded(1).is_none() && inner.padded(0).is_some());
     }
 }

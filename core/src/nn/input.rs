@@ -23,7 +23,28 @@ pub(crate) struct Window<'a> {
     pub(crate) side: usize,
 }
 
-impl Window<'_> {
+impl<'a> Window<'a> {
+    /// The window grown by `p` pixels on every side, where that ring lies outside the image
+    /// (so it reads zeros, as a convolution's zero padding does); `None` where it does not.
+    #[inline(always)]
+    pub(crate) fn padded(&self, p: usize) -> Option<Window<'a>> {
+        let (x1, y1) = (
+            self.x0 as isize + self.side as isize,
+            self.y0 as isize + self.side as isize,
+        );
+        let outside =
+            self.x0 <= 0 && self.y0 <= 0 && x1 >= self.width as isize && y1 >= self.height as isize;
+        if p == 0 {
+            return Some(*self);
+        }
+        outside.then_some(Window {
+            x0: self.x0 - p as i32,
+            y0: self.y0 - p as i32,
+            side: self.side + 2 * p,
+            ..*self
+        })
+    }
+
     /// The kernel offsets `(xa..xb, ya..yb)` of a `k x k` patch whose top-left tap is window
     /// pixel `(ix0, iy0)` (may be negative) that land inside both the window and the image.
     #[inline(always)]

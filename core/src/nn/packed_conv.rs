@@ -11,13 +11,19 @@
 //! in one fixed order (the weight's `[in, kh, kw]` order, one fused multiply-add each),
 //! whatever its place in a tile.
 //!
-//! Used for the observation encoder's layers that have no padding and a multiple of 16 output
-//! channels (`small`'s three, `tiny`'s second), on the paths whose [`Kernels::PACKED_CONV`] is
-//! set (AVX2; the AVX-512 paths keep `nn::conv`'s 16-lane tiles, not measured against this).
-//! The context encoder, which runs once per episode, stays on `nn::conv` and takes no packed
-//! copy.
+//! A padded layer (ResNet-18's) first copies its input planes into the scratch with a zero
+//! border (`in * (side + 2p)^2` floats, a few percent of the layer's reads), then runs as an
+//! unpadded one; a padded first layer reads its window grown by the padding, where that ring
+//! lies outside the image and so reads zeros.
+//!
+//! Used for the observation encoder's layers with a multiple of 16 output channels (`small`'s
+//! three, `tiny`'s second, and the ResNet-18 layers that `nn::resnet` packs) on the paths whose
+//! [`Kernels::PACKED_CONV`] is set (AVX2; the AVX-512 paths keep `nn::conv`'s 16-lane tiles,
+//! not measured against this). The context encoder, which runs once per episode, stays on
+//! `nn::conv` and takes no packed copy.
 
 use super::activation::relu;
+use super::conv::Epilogue;
 use super::elem::Elem;
 use super::input::Input;
 use super::kernel::Kernels;
@@ -69,18 +75,14 @@ impl Taps {
     }
 }
 
-/// Whether `layer` runs here (given packed weights): no padding, whole 16-channel blocks.
-pub(crate) const fn applies(layer: &ConvLayer) -> bool {
-    layer.padding == 0 && layer.out_channels.is_multiple_of(LANES) && layer.out_channels > 0
+/// Whether `layer` runs here (given packed weights): whole 16-channel blocks.
+pub(crate) const fn packs(layer: &ConvLayer) -> bool {
+    layer.out_channels.is_multiple_of(LANES) && layer.out_channels > 0
 }
 
-/// f32 values of `layer`'s packed weights: all of them where it [`applies`], else none.
+/// f32 values of `layer`'s packed weights: all of them where it [`packs`], else none.
 pub(crate) const fn packed_len(layer: &ConvLayer) -> usize {
-    if applies(layer) {
-        layer.weight_len()
-    } else {
-        0
-    }
+    if packs(layer) { layer.weight_len() } else { 0 }
 }
 
 /// The packed weights of every layer of `convs`, one after another. Only x86_64 builds pack
@@ -99,9 +101,9 @@ pub(crate) const fn stack_packed_len(convs: &ConvStack) -> usize {
 }
 
 /// Write `layer`'s weights `w` (`[out, in, kh, kw]`, f32 or f16) packed into `dst`
-/// (`packed_len(layer)` values; f16 converted exactly). Nothing where it does not apply.
+/// (`packed_len(layer)` values; f16 converted exactly). Nothing where it does not [`packs`].
 pub(crate) fn pack(layer: &ConvLayer, w: Tensor<'_>, dst: &mut [f32]) {
-    if !applies(layer) {
+    if !packs(layer) {
         return;
     }
     let kk = layer.in_channels * layer.kernel * layer.kernel;
@@ -147,9 +149,10 @@ pub(crate) fn tile_ref<const NR: usize>(
     out
 }
 
-/// Whether [`conv_relu`] runs `layer` on `input` from `packed` with `patches` floats of
-/// scratch: `packed` holds the layer's packed weights, and a `u8` input (3 channels) has room
-/// for the converted rows of at least one output row. Otherwise `nn::conv`'s im2col layer runs.
+/// Whether [`conv`] runs `layer` on `input` from `packed` with `patches` floats of scratch:
+/// `packed` holds the layer's packed weights, a padded `Chw` input has room for its padded
+/// planes, and a `u8` input (3 channels) for the converted rows of at least one output row,
+/// its padding (if any) outside the image. Otherwise `nn::conv`'s im2col layer runs.
 #[inline(always)]
 pub(crate) fn runs(
     layer: &ConvLayer,
@@ -157,44 +160,67 @@ pub(crate) fn runs(
     packed: &[f32],
     patches: usize,
 ) -> bool {
-    applies(layer)
+    let p = layer.padding;
+    packs(layer)
         && packed.len() == layer.weight_len()
         && match *input {
-            Input::Chw { .. } => true,
+            Input::Chw { side, .. } => {
+                p == 0 || layer.in_channels * (side + 2 * p) * (side + 2 * p) <= patches
+            }
             Input::Hwc(window) => {
-                layer.in_channels == 3 && 3 * layer.kernel * window.side <= patches
+                layer.in_channels == 3
+                    && window.padded(p).is_some()
+                    && 3 * layer.kernel * (window.side + 2 * p) <= patches
             }
         }
 }
 
-/// `out = relu(conv(input, w) + b)` from `packed` (`pack`ed `w`), `b` of element type `E`,
-/// where [`runs`] says so; `patches` is `nn::conv`'s scratch, used for a `u8` input only.
+/// `out = epilogue(conv(input, w) + b)` from `packed` (`pack`ed `w`), `b` of element type
+/// `E`, where [`runs`] says so; `patches` is `nn::conv`'s scratch, used for a `u8` or a padded
+/// input only.
 #[inline(always)]
-pub(crate) fn conv_relu<E: Elem, K: Kernels>(
+pub(crate) fn conv<E: Elem, K: Kernels>(
     layer: &ConvLayer,
     input: &Input<'_, f32>,
     packed: &[f32],
     b: &[u8],
+    epilogue: Epilogue<'_>,
     patches: &mut [f32],
     out: &mut [f32],
 ) {
     let os = layer.out_size(input.side());
-    let (k, s) = (layer.kernel, layer.stride);
+    let (k, s, p) = (layer.kernel, layer.stride, layer.padding);
     let plane = os * os;
+    let e = (epilogue, plane);
     match *input {
-        Input::Chw { data, side } => {
+        Input::Chw { data, side } if p == 0 => {
             let taps = Taps::planes(layer, side, side);
             let at = Grid {
                 os,
                 stride: s,
                 side,
             };
-            run::<E, K>(packed, b, data, taps, at, 0, plane, plane, out);
+            run::<E, K>(packed, b, data, taps, at, 0, plane, e, out);
+        }
+        Input::Chw { data, side } => {
+            let padded = side + 2 * p;
+            let planes = &mut patches[..layer.in_channels * padded * padded];
+            pad_planes(data, side, p, planes);
+            let taps = Taps::planes(layer, padded, padded);
+            let at = Grid {
+                os,
+                stride: s,
+                side: padded,
+            };
+            run::<E, K>(packed, b, planes, taps, at, 0, plane, e, out);
         }
         Input::Hwc(window) => {
             // The first layer: bands of its `u8` input as f32 planes, as many output rows at
             // a time as `patches` holds the input rows of (each input row is converted
-            // `k / s` times, not `(k / s)^2` as by im2col patches).
+            // `k / s` times, not `(k / s)^2` as by im2col patches). `runs` checked the padding.
+            let Some(window) = window.padded(p) else {
+                return;
+            };
             let side = window.side;
             let at = Grid {
                 os,
@@ -214,9 +240,30 @@ pub(crate) fn conv_relu<E: Elem, K: Kernels>(
                 window.band_f32(oy * s, in_rows, patches);
                 let taps = Taps::planes(layer, in_rows, side);
                 let band = &patches[..3 * in_rows * side];
-                run::<E, K>(packed, b, band, taps, at, oy * os, rows * os, plane, out);
+                run::<E, K>(packed, b, band, taps, at, oy * os, rows * os, e, out);
                 oy += rows;
             }
+        }
+    }
+}
+
+/// `[c, side, side]` planes `x` into `[c, side + 2p, side + 2p]` planes `dst` with a zero
+/// border `p` wide.
+#[inline(always)]
+fn pad_planes(x: &[f32], side: usize, p: usize, dst: &mut [f32]) {
+    let padded = side + 2 * p;
+    for (src, plane) in x
+        .chunks_exact(side * side)
+        .zip(dst.chunks_exact_mut(padded * padded))
+    {
+        let (top, rest) = plane.split_at_mut(p * padded);
+        top.fill(0.0);
+        let (rows, bottom) = rest.split_at_mut(side * padded);
+        bottom.fill(0.0);
+        for (row, src) in rows.chunks_exact_mut(padded).zip(src.chunks_exact(side)) {
+            row[..p].fill(0.0);
+            row[p..p + side].copy_from_slice(src);
+            row[p + side..].fill(0.0);
         }
     }
 }
@@ -242,7 +289,7 @@ impl Grid {
 const NR: usize = 6;
 
 /// Every 16-channel block at `positions` positions of `x` (local index `p`, stored at
-/// `first + p` of each output plane).
+/// `first + p` of each output plane; `e`: the epilogue and the plane's length).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn run<E: Elem, K: Kernels>(
@@ -253,7 +300,7 @@ fn run<E: Elem, K: Kernels>(
     at: Grid,
     first: usize,
     positions: usize,
-    plane: usize,
+    e: (Epilogue<'_>, usize),
     out: &mut [f32],
 ) {
     let kk = taps.len();
@@ -265,17 +312,17 @@ fn run<E: Elem, K: Kernels>(
         }
         let mut p = 0;
         while p + NR <= positions {
-            tile::<K, NR>(w, x, taps, at, &bias, o0, (first, p), plane, out);
+            tile::<K, NR>(w, x, taps, at, &bias, o0, (first, p), e, out);
             p += NR;
         }
         // The rest in one narrower tile (a position's bits do not depend on its tile).
         match positions - p {
             0 => {}
-            1 => tile::<K, 1>(w, x, taps, at, &bias, o0, (first, p), plane, out),
-            2 => tile::<K, 2>(w, x, taps, at, &bias, o0, (first, p), plane, out),
-            3 => tile::<K, 3>(w, x, taps, at, &bias, o0, (first, p), plane, out),
-            4 => tile::<K, 4>(w, x, taps, at, &bias, o0, (first, p), plane, out),
-            _ => tile::<K, 5>(w, x, taps, at, &bias, o0, (first, p), plane, out),
+            1 => tile::<K, 1>(w, x, taps, at, &bias, o0, (first, p), e, out),
+            2 => tile::<K, 2>(w, x, taps, at, &bias, o0, (first, p), e, out),
+            3 => tile::<K, 3>(w, x, taps, at, &bias, o0, (first, p), e, out),
+            4 => tile::<K, 4>(w, x, taps, at, &bias, o0, (first, p), e, out),
+            _ => tile::<K, 5>(w, x, taps, at, &bias, o0, (first, p), e, out),
         }
     }
 }
@@ -291,7 +338,7 @@ fn tile<K: Kernels, const N: usize>(
     bias: &[f32; LANES],
     o0: usize,
     (first, p): (usize, usize),
-    plane: usize,
+    e: (Epilogue<'_>, usize),
     out: &mut [f32],
 ) {
     let mut bases = [0; N];
@@ -299,23 +346,40 @@ fn tile<K: Kernels, const N: usize>(
         *v = at.base(p + n);
     }
     let r = K::packed_tile::<N>(w, x, bases, taps);
-    store(&r, bias, o0, first + p, plane, out);
+    store(&r, bias, o0, first + p, e, out);
 }
 
-/// Bias, ReLU and the `N` positions from `p` of channels `o0..o0 + 16`, into `[C, H, W]`.
+/// Bias, the epilogue and the `N` positions from `p` of channels `o0..o0 + 16`, into
+/// `[C, H, W]` (`plane` values a channel), as `nn::conv`'s tiles write them.
 #[inline(always)]
 fn store<const N: usize>(
     r: &[[f32; LANES]; N],
     bias: &[f32; LANES],
     o0: usize,
     p: usize,
-    plane: usize,
+    (epilogue, plane): (Epilogue<'_>, usize),
     out: &mut [f32],
 ) {
     for j in 0..LANES {
-        let row = &mut out[(o0 + j) * plane + p..(o0 + j) * plane + p + N];
-        for n in 0..N {
-            row[n] = relu(r[n][j] + bias[j]);
+        let at = (o0 + j) * plane + p;
+        let row = &mut out[at..at + N];
+        match epilogue {
+            Epilogue::Relu => {
+                for n in 0..N {
+                    row[n] = relu(r[n][j] + bias[j]);
+                }
+            }
+            Epilogue::Identity => {
+                for n in 0..N {
+                    row[n] = r[n][j] + bias[j];
+                }
+            }
+            Epilogue::AddRelu(skip) => {
+                let skip = &skip[at..at + N];
+                for n in 0..N {
+                    row[n] = relu(r[n][j] + bias[j] + skip[n]);
+                }
+            }
         }
     }
 }
@@ -377,6 +441,6 @@ mod tests {
         // Block 1, tap 1, lane 3: channel 19, input 1.
         assert_eq!(dst[(32 + 16) + 3], 191.0);
         assert_eq!(dst[0..3], [0.0, 10.0, 20.0]);
-        assert!(!applies(&ConvLayer::new(2, 24, 1, 1)));
+        assert!(!packs(&ConvLayer::new(2, 24, 1, 1)));
     }
 }

@@ -23,8 +23,9 @@
 //! each kind's convolution is its own kernel, dispatched per SIMD path as before
 //! (`nn::kernel_path`), so sharing the walk costs nothing at run time.
 
-use super::conv::{Epilogue, conv2d, widened_len};
+use super::conv::{Epilogue, conv2d_packed, widened_len};
 use super::input::Input;
+use super::packed_conv;
 use super::pool::{global_avg_pool, max_pool2d};
 use crate::model::{ConvLayer, ResNetArch};
 use crate::weights::{ConvTensors, ResNetTensors};
@@ -74,6 +75,80 @@ pub(crate) const fn regions(resnet: &ResNetArch, side: usize) -> [usize; 4] {
     [max(stem_out, 2 * map), map, patches, widened_len(row)]
 }
 
+/// Output positions from which an f32 or f16 layer of the observation encoder runs from packed
+/// weights (`nn::packed_conv`), where the path has the kernel: at 84x84 the stem and layers 1
+/// to 3 (1764 to 36 positions). layer4 (9 positions, 8.4 M of the 11.2 M weights) was no faster
+/// packed (its weights stream from memory either way: Zen 3, docs/performance.md), and its f16
+/// rows read as filed are half the bytes of a packed f32 copy; it also keeps the workspace 34 MB
+/// smaller.
+pub(crate) const MIN_PACKED_POSITIONS: usize = 16;
+
+/// f32 values of `layer`'s packed weights on a `side x side` input (0: it stays im2col).
+pub(crate) const fn packed_len_f32(layer: &ConvLayer, side: usize) -> usize {
+    let os = layer.out_size(side);
+    if cfg!(target_arch = "x86_64") && os * os >= MIN_PACKED_POSITIONS {
+        packed_conv::packed_len(layer)
+    } else {
+        0
+    }
+}
+
+/// The packed weights of every layer of `resnet` on a `side x side` input, in walk order (the
+/// workspace's packed region): f32 values, or with `q8` the `i16` values of
+/// `nn::q8::resnet::packed_len_q8`.
+pub(crate) const fn packed_region_len(resnet: &ResNetArch, side: usize, q8: bool) -> usize {
+    const fn len(layer: &ConvLayer, side: usize, q8: bool) -> usize {
+        if q8 {
+            crate::nn::q8::resnet::packed_len_q8(layer, side)
+        } else {
+            packed_len_f32(layer, side)
+        }
+    }
+    let mut n = len(&resnet.stem, side, q8);
+    let mut side = ResNetArch::pool_out_size(resnet.stem.out_size(side));
+    let mut stage = 0;
+    while stage < 4 {
+        let mut block = 0;
+        while block < resnet.blocks[stage] {
+            let b = resnet.block(stage, block);
+            let os = b.conv1.out_size(side);
+            n += len(&b.conv1, side, q8);
+            if let Some(d) = b.down {
+                n += len(&d, side, q8);
+            }
+            n += len(&b.conv2, os, q8);
+            side = os;
+            block += 1;
+        }
+        stage += 1;
+    }
+    n
+}
+
+/// Every layer of `resnet` with its input side and tensors, in walk order (stem; per block
+/// conv1, down, conv2): how `Agent::new` packs them.
+pub(crate) fn for_each_layer(
+    resnet: &ResNetArch,
+    t: &ResNetTensors<'_>,
+    side: usize,
+    mut f: impl FnMut(&ConvLayer, usize, &ConvTensors<'_>),
+) {
+    f(&resnet.stem, side, &t.stem);
+    let mut side = ResNetArch::pool_out_size(resnet.stem.out_size(side));
+    for stage in 0..4 {
+        for block in 0..resnet.blocks[stage] {
+            let (b, w) = (resnet.block(stage, block), &t.blocks[stage][block]);
+            let os = b.conv1.out_size(side);
+            f(&b.conv1, side, &w.conv1);
+            if let Some(d) = b.down {
+                f(&d, side, &w.down);
+            }
+            f(&b.conv2, os, &w.conv2);
+            side = os;
+        }
+    }
+}
+
 /// What ends one convolution of the trunk, in the trunk's terms (each element kind maps it to
 /// its own epilogue).
 #[derive(Clone, Copy, Debug)]
@@ -97,6 +172,12 @@ pub(crate) trait ResNetOps {
     type Patch;
     /// An element of the pooled feature (`f32` means; q8: `i32` sums).
     type Pooled;
+    /// An element of a layer's packed weights (`f32`; q8 packs none here).
+    type Packed;
+
+    /// Elements of `layer`'s packed weights on a `side x side` input: what [`resnet18`] hands
+    /// the layer's `conv` of the packed region, in walk order (0: the layer unpacked).
+    fn packed_len(layer: &ConvLayer, side: usize) -> usize;
 
     /// The stem's input: `input` itself, or the window as planes written into `planes` (free
     /// until the max-pool) where the kind's convolution gathers from planes only.
@@ -105,11 +186,13 @@ pub(crate) trait ResNetOps {
         planes: &'a mut [Self::Map],
     ) -> Input<'a, Self::Map>;
 
-    /// `out = epilogue(conv(input, t.w) + t.b)` (`[out_channels, out_side, out_side]`).
+    /// `out = epilogue(conv(input, t.w) + t.b)` (`[out_channels, out_side, out_side]`), from
+    /// `packed` where it holds the layer's packed weights.
     fn conv(
         layer: &ConvLayer,
         input: &Input<'_, Self::Map>,
         t: &ConvTensors<'_>,
+        packed: &[Self::Packed],
         epilogue: TrunkEpilogue<'_, Self::Map>,
         patches: &mut [Self::Patch],
         out: &mut [Self::Map],
@@ -126,6 +209,12 @@ impl ResNetOps for Float {
     type Map = f32;
     type Patch = f32;
     type Pooled = f32;
+    type Packed = f32;
+
+    #[inline(always)]
+    fn packed_len(layer: &ConvLayer, side: usize) -> usize {
+        packed_len_f32(layer, side)
+    }
 
     #[inline(always)]
     fn stem_input<'a>(input: &Input<'a, f32>, _planes: &'a mut [f32]) -> Input<'a, f32> {
@@ -138,6 +227,7 @@ impl ResNetOps for Float {
         layer: &ConvLayer,
         input: &Input<'_, f32>,
         t: &ConvTensors<'_>,
+        packed: &[f32],
         epilogue: TrunkEpilogue<'_, f32>,
         patches: &mut [f32],
         out: &mut [f32],
@@ -147,7 +237,7 @@ impl ResNetOps for Float {
             TrunkEpilogue::Projection => Epilogue::Identity,
             TrunkEpilogue::AddInput(s) | TrunkEpilogue::AddProjection(s) => Epilogue::AddRelu(s),
         };
-        conv2d(layer, input, t.w, t.b, epilogue, patches, out);
+        conv2d_packed(layer, input, packed, t.w, t.b, epilogue, patches, out);
     }
 
     #[inline(always)]
@@ -173,8 +263,15 @@ pub(crate) fn resnet18<K: ResNetOps>(
     scratch: &mut [K::Map],
     map: &mut [K::Map],
     patches: &mut [K::Patch],
+    mut packed: &[K::Packed],
     out: &mut [K::Pooled],
 ) {
+    // Each layer's packed weights, in walk order (stem; per block conv1, down, conv2).
+    let mut next = |layer: &ConvLayer, side: usize| {
+        let (p, rest) = packed.split_at(K::packed_len(layer, side).min(packed.len()));
+        packed = rest;
+        p
+    };
     let [_, map_len, _, _] = regions(resnet, side);
     let stem = resnet.stem;
     let s = stem.out_size(side);
@@ -182,7 +279,8 @@ pub(crate) fn resnet18<K: ResNetOps>(
     {
         let first = K::stem_input(input, map);
         let out = &mut scratch[..ch * s * s];
-        K::conv(&stem, &first, &t.stem, TrunkEpilogue::Relu, patches, out); // [64, 42, 42]
+        let p = next(&stem, side);
+        K::conv(&stem, &first, &t.stem, p, TrunkEpilogue::Relu, patches, out); // [64, 42, 42]
     }
     let mut side = ResNetArch::pool_out_size(s);
     let pool = (
@@ -205,7 +303,8 @@ pub(crate) fn resnet18<K: ResNetOps>(
             let n = b.conv1.out_channels * os * os;
             let src = Input::Chw { data: x, side };
             let relu = TrunkEpilogue::Relu;
-            K::conv(&b.conv1, &src, &w.conv1, relu, patches, &mut tmp[..n]);
+            let p = next(&b.conv1, side);
+            K::conv(&b.conv1, &src, &w.conv1, p, relu, patches, &mut tmp[..n]);
             let mid = Input::Chw {
                 data: tmp,
                 side: os,
@@ -213,14 +312,17 @@ pub(crate) fn resnet18<K: ResNetOps>(
             match b.down {
                 None => {
                     let add = TrunkEpilogue::AddInput(&x[..n]);
-                    K::conv(&b.conv2, &mid, &w.conv2, add, patches, &mut u[..n]);
+                    let p = next(&b.conv2, os);
+                    K::conv(&b.conv2, &mid, &w.conv2, p, add, patches, &mut u[..n]);
                     core::mem::swap(&mut x, &mut u);
                 }
                 Some(down) => {
                     let project = TrunkEpilogue::Projection;
-                    K::conv(&down, &src, &w.down, project, patches, &mut u[..n]);
+                    let p = next(&down, side);
+                    K::conv(&down, &src, &w.down, p, project, patches, &mut u[..n]);
                     let add = TrunkEpilogue::AddProjection(&u[..n]);
-                    K::conv(&b.conv2, &mid, &w.conv2, add, patches, &mut x[..n]);
+                    let p = next(&b.conv2, os);
+                    K::conv(&b.conv2, &mid, &w.conv2, p, add, patches, &mut x[..n]);
                 }
             }
             side = os;

@@ -15,17 +15,19 @@
 //!   layer: 3 channels, 8 x 8 at stride 4): word `(c, y, j)` holds pixels `2j` and `2j + 1`,
 //!   so no lane multiplies a zero partner.
 //!
-//! Applies where `nn::packed_conv` does (no padding, whole 16-channel blocks: `small`'s three
-//! observation layers, `tiny`'s second), with the ReLU epilogue, on the paths that set
-//! [`Kernels::PACKED_CONV`] (AVX2; the AVX-512 VNNI path keeps its `vpdpbusd` tiles). The
-//! context encoder, once per episode, stays on `nn::q8::conv`.
+//! Applies to layers of whole 16-channel blocks ([`packs`]: `small`'s three observation layers,
+//! `tiny`'s second, and the ResNet-18 layers that `nn::q8::resnet` packs) with the ReLU or the
+//! residual epilogue, on the paths that set [`Kernels::PACKED_CONV`] (AVX2; the AVX-512 VNNI
+//! path keeps its `vpdpbusd` tiles). A padded layer (channel pairs only) widens its planes into
+//! words of a zero-bordered `side + 2p` grid, then runs as an unpadded one. The context
+//! encoder, once per episode, stays on `nn::q8::conv`.
 
-use super::Lanes;
-use super::conv::Input;
+use super::conv::{Epilogue, Input, Skip};
+use super::{AddLanes, Lanes};
 use crate::model::{ConvLayer, ConvStack};
 use crate::nn::input::{Window, valid_range};
 use crate::nn::kernel::{Kernels, multiversion};
-use crate::nn::packed_conv::{LANES, Taps, applies};
+use crate::nn::packed_conv::{LANES, Taps};
 
 /// Which two taps share a word of the widened input and a weight pair.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -78,11 +80,26 @@ impl Pairing {
     }
 }
 
-/// `i16` values of `layer`'s packed weights on a `side x side` input where it [`applies`],
-/// else none: two per tap pair and output channel.
+/// The side of `layer`'s input grid on a `side x side` input: its padding on every side.
+const fn grid(layer: &ConvLayer, side: usize) -> usize {
+    side + 2 * layer.padding
+}
+
+/// Whether `layer` runs here on a `side x side` input (given packed weights): whole 16-channel
+/// blocks (`nn::packed_conv::packs`) and, if padded, channel pairs (a column pair would
+/// straddle the border).
+pub(crate) const fn packs(layer: &ConvLayer, side: usize) -> bool {
+    crate::nn::packed_conv::packs(layer)
+        && (layer.padding == 0
+            || matches!(Pairing::of(layer, grid(layer, side)), Pairing::Channels))
+}
+
+/// `i16` values of `layer`'s packed weights on a `side x side` input where it [`packs`], else
+/// none: two per tap pair and output channel.
 pub(crate) const fn packed_len(layer: &ConvLayer, side: usize) -> usize {
-    if applies(layer) {
-        layer.out_channels * 2 * Pairing::of(layer, side).taps(layer, side).len()
+    if packs(layer, side) {
+        let g = grid(layer, side);
+        layer.out_channels * 2 * Pairing::of(layer, g).taps(layer, g).len()
     } else {
         0
     }
@@ -99,7 +116,7 @@ pub(crate) const fn stack_lens(convs: &ConvStack, obs_size: usize) -> (usize, us
     let mut i = 0;
     while i < convs.num_layers() {
         let l = convs.layer(i);
-        if applies(&l) {
+        if packs(&l, side) {
             weights += packed_len(&l, side);
             let p = Pairing::of(&l, side).words(&l, side);
             if p > pairs {
@@ -113,15 +130,16 @@ pub(crate) const fn stack_lens(convs: &ConvStack, obs_size: usize) -> (usize, us
 }
 
 /// Write `layer`'s `i8` weights `w` (`[out, in, kh, kw]`) for a `side x side` input packed
-/// into `dst` (`packed_len(layer, side)` values). Nothing where it does not apply.
+/// into `dst` (`packed_len(layer, side)` values). Nothing where it does not [`packs`].
 pub(crate) fn pack(layer: &ConvLayer, side: usize, w: &[i8], dst: &mut [i16]) {
-    if !applies(layer) {
+    if !packs(layer, side) {
         return;
     }
     let (c_in, k) = (layer.in_channels, layer.kernel);
     let kk = c_in * k * k;
-    let pairing = Pairing::of(layer, side);
-    let t = pairing.taps(layer, side);
+    let g = grid(layer, side);
+    let pairing = Pairing::of(layer, g);
+    let t = pairing.taps(layer, g);
     // The weight index of tap pair `i`'s half `h` for output `o` (None: the zero partner).
     let tap = |o: usize, i: usize, h: usize| -> Option<usize> {
         let (c, ky, j) = (i / (t.k * t.cols), i / t.cols % t.k, i % t.cols);
@@ -138,6 +156,40 @@ pub(crate) fn pack(layer: &ConvLayer, side: usize, w: &[i8], dst: &mut [i16]) {
             for (j, v) in pair.chunks_exact_mut(2).enumerate() {
                 for (h, v) in v.iter_mut().enumerate() {
                     *v = tap(block * LANES + j, i, h).map_or(0, |at| i16::from(w[at]));
+                }
+            }
+        }
+    }
+}
+
+/// `[channels, side, side]` `u8` planes widened into channel-pair words of a `[channels / 2,
+/// side + 2p, side + 2p]` grid with a zero border `p` wide.
+#[inline(always)]
+fn to_padded_pairs(data: &[u8], channels: usize, side: usize, p: usize, pairs: &mut [u32]) {
+    let (n, g) = (side * side, side + 2 * p);
+    for (cp, dst) in pairs[..channels.div_ceil(2) * g * g]
+        .chunks_exact_mut(g * g)
+        .enumerate()
+    {
+        dst[..p * g].fill(0);
+        dst[(p + side) * g..].fill(0);
+        let lo = &data[2 * cp * n..(2 * cp + 1) * n];
+        let hi = (2 * cp + 1 < channels).then(|| &data[(2 * cp + 1) * n..(2 * cp + 2) * n]);
+        for y in 0..side {
+            let row = &mut dst[(p + y) * g..(p + y + 1) * g];
+            row[..p].fill(0);
+            row[p + side..].fill(0);
+            let (row, a) = (&mut row[p..p + side], &lo[y * side..(y + 1) * side]);
+            match hi {
+                Some(hi) => {
+                    for ((d, &a), &b) in row.iter_mut().zip(a).zip(&hi[y * side..(y + 1) * side]) {
+                        *d = u32::from(a) | u32::from(b) << 16;
+                    }
+                }
+                None => {
+                    for (d, &a) in row.iter_mut().zip(a) {
+                        *d = u32::from(a);
+                    }
                 }
             }
         }
@@ -297,28 +349,80 @@ pub(crate) fn tile_ref<const NR: usize>(
     out
 }
 
+/// Where output position `p` of an `os x os` output starts in the widened input: `row` words
+/// per output row, `col` per output column.
+#[derive(Clone, Copy)]
+struct Grid {
+    os: usize,
+    row: usize,
+    col: usize,
+}
+
+/// Every position of one 16-channel block (weights `w`, channels `o0..o0 + 16`) into the
+/// `[C, os, os]` output, `epilogue(sums, p)` turning position `p`'s sums into its 16 outputs.
+#[inline(always)]
+fn block_tiles<K: Kernels>(
+    w: &[i16],
+    x: &[u32],
+    taps: Taps,
+    at: Grid,
+    o0: usize,
+    epilogue: impl Fn(&[i32; LANES], usize) -> [u8; LANES],
+    out: &mut [u8],
+) {
+    let plane = at.os * at.os;
+    let base = |p: usize| (p / at.os) * at.row + (p % at.os) * at.col;
+    let mut p = 0;
+    while p < plane {
+        let m = NR.min(plane - p);
+        let bases: [usize; NR] = core::array::from_fn(|i| base(p + i.min(m - 1)));
+        // A narrower tail repeats its last position: every output is computed alone.
+        let r = if m == NR {
+            K::packed_tile_q8::<NR>(w, x, bases, taps)
+        } else {
+            let mut r = [[0; LANES]; NR];
+            for (i, ri) in r.iter_mut().enumerate().take(m) {
+                *ri = K::packed_tile_q8::<1>(w, x, [bases[i]], taps)[0];
+            }
+            r
+        };
+        for (i, acc) in r.iter().enumerate().take(m) {
+            let q = epilogue(acc, p + i);
+            for (j, &v) in q.iter().enumerate() {
+                out[(o0 + j) * plane + p + i] = v;
+            }
+        }
+        p += m;
+    }
+}
+
 /// Positions per tile (12 accumulators of AVX2's 16 registers, 2 weight vectors, the
 /// broadcast pair and one product).
 const NR: usize = 6;
 
 multiversion! { K =>
-    /// `out = clamp(requant(conv(input, w) + b), 0, 255)` from `packed` (`pack`ed weights) on
-    /// `u8` planes or an RGB window, if this path packs and `packed` and `pairs` (the widened
-    /// input's scratch) fit; returns whether it ran (else `nn::q8::conv` must).
-    pub(crate) fn conv_relu(
+    /// `out = epilogue(conv(input, w) + b)` from `packed` (`pack`ed weights) on `u8` planes or
+    /// an RGB window, if this path packs, the epilogue is `Relu` or `AddRelu` (`Signed` has no
+    /// lanes here), and `packed` and `pairs` (the widened input's scratch) fit; returns whether
+    /// it ran (else `nn::q8::conv` must). A padded layer reads planes only.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn conv(
         layer: &ConvLayer,
         input: &Input<'_>,
         packed: &[i16],
         b: &[u8],
         rq: &[u8],
+        epilogue: Epilogue<'_>,
         pairs: &mut [u32],
         out: &mut [u8],
     ) -> bool {
-        let side = input.side();
-        let pairing = Pairing::of(layer, side);
-        let words = pairing.words(layer, side);
+        let (side, p) = (input.side(), layer.padding);
+        let g = grid(layer, side);
+        let pairing = Pairing::of(layer, g);
+        let words = pairing.words(layer, g);
         if !K::PACKED_CONV
-            || !applies(layer)
+            || !packs(layer, side)
+            || matches!(epilogue, Epilogue::Signed)
             || packed.len() != packed_len(layer, side)
             || pairs.len() < words
         {
@@ -326,9 +430,13 @@ multiversion! { K =>
         }
         match *input {
             Input::Chw { data, .. } if data.len() >= layer.in_channels * side * side => {
-                to_pairs(data, layer.in_channels, side, pairing, pairs)
+                if p == 0 {
+                    to_pairs(data, layer.in_channels, side, pairing, pairs)
+                } else {
+                    to_padded_pairs(data, layer.in_channels, side, p, pairs)
+                }
             }
-            Input::Hwc(window) if layer.in_channels == 3 => {
+            Input::Hwc(window) if layer.in_channels == 3 && p == 0 => {
                 window_to_pairs(&window, pairing, pairs)
             }
             _ => return false,
@@ -336,37 +444,33 @@ multiversion! { K =>
         let x = &pairs[..words];
         let (os, s) = (layer.out_size(side), layer.stride);
         let plane = os * os;
-        let taps = pairing.taps(layer, side);
+        let taps = pairing.taps(layer, g);
         // An output's first word: column pairs hold two pixels a word (the stride is even).
         let x_step = match pairing {
             Pairing::Channels => s,
             Pairing::Columns => s / 2,
         };
-        let base = |p: usize| (p / os) * s * taps.y_stride + (p % os) * x_step;
+        let at = Grid { os, row: s * taps.y_stride, col: x_step };
         for (block, w) in packed.chunks_exact(taps.len() * 2 * LANES).enumerate() {
             let o0 = block * LANES;
-            let lanes = Lanes::<LANES>::new(b, rq, |j| o0 + j);
-            let mut p = 0;
-            while p < plane {
-                let m = NR.min(plane - p);
-                let bases: [usize; NR] = core::array::from_fn(|i| base(p + i.min(m - 1)));
-                // A narrower tail repeats its last position: every output is computed alone.
-                let r = if m == NR {
-                    K::packed_tile_q8::<NR>(w, x, bases, taps)
-                } else {
-                    let mut r = [[0; LANES]; NR];
-                    for (i, ri) in r.iter_mut().enumerate().take(m) {
-                        *ri = K::packed_tile_q8::<1>(w, x, [bases[i]], taps)[0];
-                    }
-                    r
-                };
-                for (i, acc) in r.iter().enumerate().take(m) {
-                    let q = lanes.requant_relu(acc);
-                    for (j, &v) in q.iter().enumerate() {
-                        out[(o0 + j) * plane + p + i] = v;
-                    }
+            match epilogue {
+                Epilogue::AddRelu(skip) => {
+                    let lanes = AddLanes::<LANES>::new(b, rq, |j| o0 + j);
+                    let shortcut = |at: usize| match skip {
+                        Skip::U8(v) => i32::from(v[at]),
+                        Skip::I8(v) => i32::from(v[at] as i8),
+                    };
+                    let add = |acc: &[i32; LANES], q: usize| {
+                        let s = core::array::from_fn(|j| shortcut((o0 + j) * plane + q));
+                        lanes.add_relu(acc, &s)
+                    };
+                    block_tiles::<K>(w, x, taps, at, o0, add, out);
                 }
-                p += m;
+                _ => {
+                    let lanes = Lanes::<LANES>::new(b, rq, |j| o0 + j);
+                    let relu = |acc: &[i32; LANES], _| lanes.requant_relu(acc);
+                    block_tiles::<K>(w, x, taps, at, o0, relu, out);
+                }
             }
         }
         true
@@ -378,7 +482,7 @@ mod tests {
     extern crate std;
     use super::*;
     use crate::nn::input::fixture::TestImage;
-    use crate::nn::q8::conv::{Epilogue, conv2d_q8};
+    use crate::nn::q8::conv::conv2d_q8;
     use crate::rng::Rng;
     use std::vec;
     use std::vec::Vec;
@@ -486,7 +590,8 @@ mod tests {
             let mut pairs = vec![u32::MAX; pairing.words(&layer, side)];
             let mut got = vec![0u8; 32 * os * os];
             let input = Input::Chw { data: &x, side };
-            let ran = conv_relu(&layer, &input, &packed, &b, &rq, &mut pairs, &mut got);
+            let relu = Epilogue::Relu;
+            let ran = conv(&layer, &input, &packed, &b, &rq, relu, &mut pairs, &mut got);
             assert_eq!(ran, K::PACKED_CONV, "{}", K::PATH);
             if !ran {
                 continue;
@@ -500,6 +605,100 @@ mod tests {
     #[test]
     fn packed_q8_layers_equal_the_im2col_kernel() {
         crate::nn::kernel::suite_on_each_path!("packed q8 layer", layers);
+    }
+
+    /// Padded layers (ResNet-18's 7x7/2 pad-3 stem on 3 channels, its 3x3 pad-1 layers at
+    /// strides 1 and 2) through `conv` equal the im2col kernel bit for bit with the ReLU and
+    /// both residual epilogues (a `u8` block input and an `i8` projection as the shortcut);
+    /// `Signed` is left to im2col.
+    fn padded<K: Kernels>() {
+        let mut rng = Rng::seed(17);
+        for (c_in, c_out, k, s, p, side) in [
+            (3, 16, 7, 2, 3, 20),
+            (32, 32, 3, 1, 1, 9),
+            (32, 16, 3, 2, 1, 11),
+        ] {
+            let layer = ConvLayer {
+                in_channels: c_in,
+                out_channels: c_out,
+                kernel: k,
+                stride: s,
+                padding: p,
+            };
+            assert!(packs(&layer, side));
+            let os = layer.out_size(side);
+            let n = c_out * os * os;
+            let x: Vec<u8> = (0..c_in * side * side)
+                .map(|_| rng.below(256) as u8)
+                .collect();
+            let w: Vec<i8> = (0..layer.weight_len())
+                .map(|_| (rng.below(256) as i32 - 128) as i8)
+                .collect();
+            let b: Vec<u8> = (0..c_out)
+                .flat_map(|_| (rng.below(20000) as i32 - 10000).to_le_bytes())
+                .collect();
+            let rq2: Vec<u8> = (0..c_out)
+                .flat_map(|_| [(1 << 20) + rng.below(1 << 20) as i32, 26])
+                .flat_map(i32::to_le_bytes)
+                .collect();
+            let rq3: Vec<u8> = (0..c_out)
+                .flat_map(|_| {
+                    let m = (1 << 20) + rng.below(1 << 20) as i32;
+                    [m, (1 << 28) + rng.below(1 << 20) as i32, 26]
+                })
+                .flat_map(i32::to_le_bytes)
+                .collect();
+            let skip: Vec<u8> = (0..n).map(|_| rng.below(256) as u8).collect();
+            let mut packed = vec![0i16; packed_len(&layer, side)];
+            pack(&layer, side, &w, &mut packed);
+            let input = Input::Chw { data: &x, side };
+            let wb: &[u8] = bytemuck::cast_slice(&w);
+            for (epilogue, rq) in [
+                (Epilogue::Relu, &rq2),
+                (Epilogue::AddRelu(Skip::U8(&skip)), &rq3),
+                (Epilogue::AddRelu(Skip::I8(&skip)), &rq3),
+            ] {
+                let mut pairs = vec![u32::MAX; c_in.div_ceil(2) * (side + 2 * p).pow(2)];
+                let mut got = vec![0u8; n];
+                let ran = conv(
+                    &layer, &input, &packed, &b, rq, epilogue, &mut pairs, &mut got,
+                );
+                assert_eq!(ran, K::PACKED_CONV, "{}", K::PATH);
+                if !ran {
+                    return;
+                }
+                let mut patches = vec![0i16; os * os * c_in * k * k];
+                let mut want = vec![0u8; n];
+                conv2d_q8(
+                    &layer,
+                    &input,
+                    wb,
+                    &b,
+                    rq,
+                    epilogue,
+                    &mut patches,
+                    &mut want,
+                );
+                assert_eq!(
+                    got,
+                    want,
+                    "{} {c_in}x{k}x{k}/{s} pad {p} {epilogue:?}",
+                    K::PATH
+                );
+                assert!(want.iter().any(|&v| v > 0) && want.contains(&0));
+            }
+            // No lanes for the projections' `i8` outputs: im2col runs them.
+            let (mut pairs, mut got) = (vec![0u32; 1 << 16], vec![0u8; n]);
+            let signed = Epilogue::Signed;
+            assert!(!conv(
+                &layer, &input, &packed, &b, &rq2, signed, &mut pairs, &mut got
+            ));
+        }
+    }
+
+    #[test]
+    fn padded_packed_q8_layers_equal_the_im2col_kernel_with_each_epilogue() {
+        crate::nn::kernel::suite_on_each_path!("padded packed q8 layer", padded);
     }
 
     /// `window` as `[3, side, side]` planes by the textbook bounds test.
@@ -556,7 +755,16 @@ mod tests {
             let mut pairs = vec![u32::MAX; pairing.words(&layer, side)];
             let mut got = vec![0u8; 16 * os * os];
             let input = Input::Hwc(window);
-            if !conv_relu(&layer, &input, &packed, &b, &rq, &mut pairs, &mut got) {
+            if !conv(
+                &layer,
+                &input,
+                &packed,
+                &b,
+                &rq,
+                Epilogue::Relu,
+                &mut pairs,
+                &mut got,
+            ) {
                 assert!(!K::PACKED_CONV, "{}", K::PATH);
                 return;
             }
