@@ -375,24 +375,41 @@ fn block_tiles<K: Kernels>(
     let mut p = 0;
     while p < plane {
         let m = NR.min(plane - p);
-        let bases: [usize; NR] = core::array::from_fn(|i| base(p + i.min(m - 1)));
-        // A narrower tail repeats its last position: every output is computed alone.
-        let r = if m == NR {
-            K::packed_tile_q8::<NR>(w, x, bases, taps)
-        } else {
-            let mut r = [[0; LANES]; NR];
-            for (i, ri) in r.iter_mut().enumerate().take(m) {
-                *ri = K::packed_tile_q8::<1>(w, x, [bases[i]], taps)[0];
-            }
-            r
-        };
-        for (i, acc) in r.iter().enumerate().take(m) {
-            let q = epilogue(acc, p + i);
-            for (j, &v) in q.iter().enumerate() {
-                out[(o0 + j) * plane + p + i] = v;
-            }
+        // The rest in one narrower tile, not one pass over the weights per position (layer4's
+        // 9 positions: two passes, not four); integer sums do not depend on the tile.
+        match m {
+            NR => tile::<K, NR>(w, x, taps, base, p, o0, plane, &epilogue, out),
+            1 => tile::<K, 1>(w, x, taps, base, p, o0, plane, &epilogue, out),
+            2 => tile::<K, 2>(w, x, taps, base, p, o0, plane, &epilogue, out),
+            3 => tile::<K, 3>(w, x, taps, base, p, o0, plane, &epilogue, out),
+            4 => tile::<K, 4>(w, x, taps, base, p, o0, plane, &epilogue, out),
+            _ => tile::<K, 5>(w, x, taps, base, p, o0, plane, &epilogue, out),
         }
         p += m;
+    }
+}
+
+/// The `N` positions from `p` of one block: summed, then through `epilogue` into `out`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn tile<K: Kernels, const N: usize>(
+    w: &[i16],
+    x: &[u32],
+    taps: Taps,
+    base: impl Fn(usize) -> usize,
+    p: usize,
+    o0: usize,
+    plane: usize,
+    epilogue: &impl Fn(&[i32; LANES], usize) -> [u8; LANES],
+    out: &mut [u8],
+) {
+    let bases: [usize; N] = core::array::from_fn(|i| base(p + i));
+    let r = K::packed_tile_q8::<N>(w, x, bases, taps);
+    for (i, acc) in r.iter().enumerate() {
+        let q = epilogue(acc, p + i);
+        for (j, &v) in q.iter().enumerate() {
+            out[(o0 + j) * plane + p + i] = v;
+        }
     }
 }
 
