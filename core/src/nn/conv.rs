@@ -495,6 +495,18 @@ mod tests {
         assert_eq!(out, [0.0, 1.0, 2.0, 0.0]);
     }
 
+    /// Random f32 weights and bias of `layer` in [-0.5, 0.5), as values and as file bytes.
+    fn random_layer(layer: &ConvLayer, rng: &mut Rng) -> (Vec<f32>, Vec<f32>, Vec<u8>, Vec<u8>) {
+        let w: Vec<f32> = (0..layer.weight_len())
+            .map(|_| rng.next_f32() - 0.5)
+            .collect();
+        let b: Vec<f32> = (0..layer.out_channels)
+            .map(|_| rng.next_f32() - 0.5)
+            .collect();
+        let (wb, bb) = (bytes(&w), bytes(&b));
+        (w, b, wb, bb)
+    }
+
     fn bytes(v: &[f32]) -> Vec<u8> {
         v.iter().flat_map(|f| f.to_le_bytes()).collect()
     }
@@ -603,13 +615,7 @@ mod tests {
             .iter()
             .map(|&v| v as f32 * (1.0 / 255.0))
             .collect();
-        let w: Vec<f32> = (0..layer.weight_len())
-            .map(|_| rng.next_f32() - 0.5)
-            .collect();
-        let b: Vec<f32> = (0..layer.out_channels)
-            .map(|_| rng.next_f32() - 0.5)
-            .collect();
-        let (wb, bb) = (bytes(&w), bytes(&b));
+        let (w, b, wb, bb) = random_layer(&layer, &mut rng);
         let wt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &wb);
         let bt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &bb);
         let mut packed = vec![f32::NAN; packed_conv::packed_len(&layer)];
@@ -688,13 +694,7 @@ mod tests {
             })
             .collect();
         for layer in layers {
-            let w: Vec<f32> = (0..layer.weight_len())
-                .map(|_| rng.next_f32() - 0.5)
-                .collect();
-            let b: Vec<f32> = (0..layer.out_channels)
-                .map(|_| rng.next_f32() - 0.5)
-                .collect();
-            let (wb, bb) = (bytes(&w), bytes(&b));
+            let (_, _, wb, bb) = random_layer(&layer, &mut rng);
             let wt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &wb);
             let bt = crate::weights::Tensor::test_new(crate::weights::DType::F32, &bb);
             let mut packed = vec![f32::NAN; packed_conv::packed_len(&layer)];

@@ -570,7 +570,21 @@ mod tests {
         out
     }
 
-    /// A layer through `conv_relu` equals the im2col kernel bit for bit on every path that
+    /// A random `[in, side, side]` `u8` input of `layer`, its `i8` weights and `i32` bias bytes.
+    fn random_layer(layer: &ConvLayer, side: usize, rng: &mut Rng) -> (Vec<u8>, Vec<i8>, Vec<u8>) {
+        let x: Vec<u8> = (0..layer.in_channels * side * side)
+            .map(|_| rng.below(256) as u8)
+            .collect();
+        let w: Vec<i8> = (0..layer.weight_len())
+            .map(|_| (rng.below(256) as i32 - 128) as i8)
+            .collect();
+        let b: Vec<u8> = (0..layer.out_channels)
+            .flat_map(|_| (rng.below(20000) as i32 - 10000).to_le_bytes())
+            .collect();
+        (x, w, b)
+    }
+
+    /// A layer through `conv` equals the im2col kernel bit for bit on every path that
     /// packs (odd and even channel counts, strides 1 and 4, tails of every width).
     fn layers<K: Kernels>() {
         let mut rng = Rng::seed(3);
@@ -582,15 +596,7 @@ mod tests {
             (5, 4, 2, 11, Pairing::Channels),
         ] {
             let layer = ConvLayer::new(c_in, 32, k, s);
-            let x: Vec<u8> = (0..c_in * side * side)
-                .map(|_| rng.below(256) as u8)
-                .collect();
-            let w: Vec<i8> = (0..layer.weight_len())
-                .map(|_| (rng.below(256) as i32 - 128) as i8)
-                .collect();
-            let b: Vec<u8> = (0..32)
-                .flat_map(|_| (rng.below(20000) as i32 - 10000).to_le_bytes())
-                .collect();
+            let (x, w, b) = random_layer(&layer, side, &mut rng);
             let rq: Vec<u8> = (0..32)
                 .flat_map(|_| {
                     [
@@ -645,15 +651,7 @@ mod tests {
             assert!(packs(&layer, side));
             let os = layer.out_size(side);
             let n = c_out * os * os;
-            let x: Vec<u8> = (0..c_in * side * side)
-                .map(|_| rng.below(256) as u8)
-                .collect();
-            let w: Vec<i8> = (0..layer.weight_len())
-                .map(|_| (rng.below(256) as i32 - 128) as i8)
-                .collect();
-            let b: Vec<u8> = (0..c_out)
-                .flat_map(|_| (rng.below(20000) as i32 - 10000).to_le_bytes())
-                .collect();
+            let (x, w, b) = random_layer(&layer, side, &mut rng);
             let rq2: Vec<u8> = (0..c_out)
                 .flat_map(|_| [(1 << 20) + rng.below(1 << 20) as i32, 26])
                 .flat_map(i32::to_le_bytes)
