@@ -172,7 +172,7 @@ pub(crate) trait ResNetOps {
     type Patch;
     /// An element of the pooled feature (`f32` means; q8: `i32` sums).
     type Pooled;
-    /// An element of a layer's packed weights (`f32`; q8 packs none here).
+    /// An element of a layer's packed weights (`f32`; q8: `i16` tap pairs).
     type Packed;
 
     /// Elements of `layer`'s packed weights on a `side x side` input: what [`resnet18`] hands
